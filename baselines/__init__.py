@@ -1,0 +1,4 @@
+"""Methods the benchmark reproduces, installed as ``callibench.baselines``.
+
+One subpackage each: ``callimaster``, ``callirewrite``, ``ghtr``, ``centerline``.
+"""
