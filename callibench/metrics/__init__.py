@@ -1,1 +1,38 @@
-"""callibench.metrics"""
+"""callibench.metrics: image and trajectory metrics and their registry.
+
+Image metrics (coverage images, float H x W in [0, 1], 1 = ink):
+:func:`iou`, :func:`cldice`, :func:`psnr`.
+Trajectory metrics (Sec. IV-D of the paper): :func:`xyz_cosine`, :func:`rmse`,
+:func:`frechet`, :func:`orientation_mae`.
+Registry: :data:`METRICS`, :func:`get_metric`, :class:`MetricSpec`.
+Exact definitions: ``docs/metrics.md``.
+"""
+
+from .alignment import DEFAULT_N_POINTS, PreparedPaths, kabsch, prepare_paths, resample_path
+from .frechet import discrete_frechet
+from .image import DEFAULT_THRESHOLD, PSNR_CAP_DB, binarize, cldice, iou, psnr
+from .registry import METRICS, MetricSpec, get_metric, metrics_of_kind
+from .trajectory import frechet, orientation_mae, rmse, xyz_cosine
+
+__all__ = [
+    "DEFAULT_N_POINTS",
+    "DEFAULT_THRESHOLD",
+    "PSNR_CAP_DB",
+    "METRICS",
+    "MetricSpec",
+    "PreparedPaths",
+    "binarize",
+    "cldice",
+    "discrete_frechet",
+    "frechet",
+    "get_metric",
+    "iou",
+    "kabsch",
+    "metrics_of_kind",
+    "orientation_mae",
+    "prepare_paths",
+    "psnr",
+    "resample_path",
+    "rmse",
+    "xyz_cosine",
+]
