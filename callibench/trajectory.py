@@ -326,7 +326,7 @@ def segment_strokes(
     runs = _runs(down)
     merged: list[list[int]] = []
     for a, b in runs:
-        if merged and traj.t[a] - traj.t[merged[-1][1] - 1] < params.min_gap_s:
+        if merged and traj.t[a] - traj.t[merged[-1][1]] < params.min_gap_s:  # first up frame -> next down frame
             merged[-1][1] = b
         else:
             merged.append([a, b])
