@@ -1,0 +1,363 @@
+"""Fetch, verify, extract and cache the pinned npm packages that hold the character data.
+
+Every package is fetched by name and pinned version with the ordinary client
+(``npm pack NAME@VERSION``), or taken from a folder of tarballs a user supplies by
+hand (``--from DIR``). Its tarball is checked against the sha512 integrity that the
+npm registry publishes for that version, extracted member by member (no member may
+leave the cache, no links or special files), and cached as::
+
+    <data>/tarballs/<npm-pack file name>.tgz
+    <data>/packages/<name>@<version>/...        the package's files, "package/" stripped
+    <data>/packages/<name>@<version>/.callibench-manifest.json
+
+The manifest records the tarball integrity and each extracted file's size and
+sha256, so a damaged cache entry is found by checksum and rebuilt. Every write goes
+to a temporary path in the same folder and is renamed into place, so an interrupted
+run never leaves a half-written entry behind.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tarfile
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Iterable
+
+__all__ = [
+    "PackagePin",
+    "PINS",
+    "HANZI_WRITER_DATA",
+    "FetchError",
+    "UnsafeArchiveError",
+    "data_dir",
+    "package_dir",
+    "ensure_package",
+    "prepare_packages",
+    "safe_extract",
+    "sha512_integrity",
+]
+
+MANIFEST = ".callibench-manifest.json"
+
+
+class FetchError(RuntimeError):
+    """A package could not be fetched or verified; the message names the package and the fix."""
+
+
+class UnsafeArchiveError(FetchError):
+    """A tarball member would escape the cache or is a link or special file."""
+
+
+@dataclass(frozen=True)
+class PackagePin:
+    """One npm package pinned to a version and the registry's sha512 integrity of its tarball.
+
+    Attributes:
+        name: npm package name, e.g. ``@fontsource/long-cang``.
+        version: exact version.
+        integrity: Subresource-Integrity string ``sha512-<base64>`` from ``npm view NAME@VERSION dist.integrity``.
+        licence: SPDX id or licence name of the package's content.
+    """
+
+    name: str
+    version: str
+    integrity: str
+    licence: str
+
+    @property
+    def spec(self) -> str:
+        """``NAME@VERSION`` as given to ``npm pack``."""
+        return f"{self.name}@{self.version}"
+
+    @property
+    def tarball_name(self) -> str:
+        """The file name ``npm pack`` writes: scope '@a/b' becomes 'a-b'."""
+        return f"{self.name.lstrip('@').replace('/', '-')}-{self.version}.tgz"
+
+    @property
+    def dir_name(self) -> str:
+        """Folder name of the extracted package under ``<data>/packages``."""
+        return f"{self.name.lstrip('@').replace('/', '-')}@{self.version}"
+
+
+HANZI_WRITER_DATA = PackagePin(
+    "hanzi-writer-data",
+    "2.0.1",
+    "sha512-nbQwM+MaryGoq7pBMIZLCd3lFq03nXuJuwku1+6UbjL58uU+9OULVcMkoNvNuJSoIV7f1bbPRfD4D/LQa5S7qg==",
+    "Arphic Public License",
+)
+MA_SHAN_ZHENG = PackagePin(
+    "@fontsource/ma-shan-zheng",
+    "5.3.1",
+    "sha512-cGGn7Yje2RSduXVxEk+rCfNZyD/T/7FMGj03LNPiK8TRL9Sing0tq1zJF3n+W29szPqgb2RNs5oIvmm+ikeI+Q==",
+    "OFL-1.1",
+)
+LONG_CANG = PackagePin(
+    "@fontsource/long-cang",
+    "5.3.0",
+    "sha512-lCcBJb+LWZpYCVtGvQRiZPy5/EaGPuYLycpJXUIOz28EYGGqhTVWBRqY6ucaW8l1F8gvfjutY1PoAPUrFiP0wg==",
+    "OFL-1.1",
+)
+ZHI_MANG_XING = PackagePin(
+    "@fontsource/zhi-mang-xing",
+    "5.3.0",
+    "sha512-V21yCCm5o2PHdXF2P9KKh7uiqL8QFFuII4DRQkpG24tfyDzJPchXKsxkcvKM43xEPvQKdbhHCBbXEFjcm/TUCQ==",
+    "OFL-1.1",
+)
+LIU_JIAN_MAO_CAO = PackagePin(
+    "@fontsource/liu-jian-mao-cao",
+    "5.3.0",
+    "sha512-OaFm4okm77XoGA9jp1J89tDjdWlzb68yJCUL7LV75QxUWF/qOBRVqmhP7XFFsgcn/PL+nc2dPvRGT/8yit5LZg==",
+    "OFL-1.1",
+)
+
+# Every package `callibench data prepare` fetches, in order.
+PINS: tuple[PackagePin, ...] = (HANZI_WRITER_DATA, MA_SHAN_ZHENG, LONG_CANG, ZHI_MANG_XING, LIU_JIAN_MAO_CAO)
+
+
+def data_dir(path: str | os.PathLike[str] | None = None) -> Path:
+    """The callibench data directory: ``path`` if given, else ``$CALLIBENCH_DATA``, else the
+    user's cache directory (``$XDG_CACHE_HOME/callibench``, default ``~/.cache/callibench``;
+    ``%LOCALAPPDATA%\\callibench`` on Windows). Not created here."""
+    if path is not None:
+        return Path(path).expanduser()
+    env = os.environ.get("CALLIBENCH_DATA")
+    if env:
+        return Path(env).expanduser()
+    if os.name == "nt" and os.environ.get("LOCALAPPDATA"):
+        return Path(os.environ["LOCALAPPDATA"]) / "callibench"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "callibench"
+
+
+def sha512_integrity(path: Path) -> str:
+    """The Subresource-Integrity string ``sha512-<base64>`` of a file, as npm publishes it."""
+    h = hashlib.sha512()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return "sha512-" + base64.b64encode(h.digest()).decode("ascii")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _member_relpath(name: str) -> PurePosixPath | None:
+    """The path a tar member lands at, "package/" stripped; None for the top folder itself.
+
+    Raises UnsafeArchiveError for absolute paths, drive letters and '..' components: such a
+    member could write outside the cache.
+    """
+    p = PurePosixPath(name.replace("\\", "/"))
+    if p.is_absolute() or (p.parts and ":" in p.parts[0]) or ".." in p.parts:
+        raise UnsafeArchiveError(f"tar member {name!r} would be written outside the cache; refusing the archive")
+    parts = [q for q in p.parts if q not in ("", ".")]
+    # npm tarballs put everything under one top folder ("package/" by convention).
+    if parts and len(parts) >= 1:
+        parts = parts[1:]
+    return PurePosixPath(*parts) if parts else None
+
+
+def safe_extract(tarball: Path, dest: Path, *, progress: bool = False, desc: str = "") -> dict[str, list]:
+    """Extract an npm tarball into the (new, empty) folder ``dest``, member by member.
+
+    Only regular files and folders are accepted; symbolic links, hard links, devices and
+    FIFOs, absolute paths and '..' components raise UnsafeArchiveError before anything is
+    written for that member, and every target path is checked to resolve inside ``dest``.
+    The top folder of the archive ("package/") is stripped.
+
+    Returns the manifest ``{relative path: [size bytes, sha256 hex]}`` of what was written.
+    """
+    from tqdm import tqdm
+
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    root = dest.resolve()
+    files: dict[str, list] = {}
+    with tarfile.open(tarball, "r:*") as tf:
+        members = tf.getmembers()
+        for m in members:  # validate everything before writing anything
+            if not (m.isfile() or m.isdir()):
+                kind = "link" if (m.issym() or m.islnk()) else "special file"
+                raise UnsafeArchiveError(f"tar member {m.name!r} in {tarball.name} is a {kind}; refusing the archive")
+            rel = _member_relpath(m.name)
+            if rel is not None and not (root / rel).resolve().is_relative_to(root):
+                raise UnsafeArchiveError(f"tar member {m.name!r} resolves outside the cache; refusing the archive")
+        for m in tqdm(members, desc=desc or f"extract {tarball.name}", unit="file", disable=not progress, leave=False):
+            rel = _member_relpath(m.name)
+            if rel is None:
+                continue
+            target = root / rel
+            if m.isdir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            src = tf.extractfile(m)
+            if src is None:  # pragma: no cover - isfile() members always have data
+                raise UnsafeArchiveError(f"tar member {m.name!r} has no data")
+            h = hashlib.sha256()
+            with src, open(target, "wb") as out:
+                for block in iter(lambda: src.read(1 << 20), b""):
+                    h.update(block)
+                    out.write(block)
+            files[rel.as_posix()] = [int(m.size), h.hexdigest()]
+    return files
+
+
+def package_dir(pin: PackagePin, data: str | os.PathLike[str] | None = None) -> Path:
+    """Folder of the extracted package ``pin`` in the data directory (may not exist yet)."""
+    return data_dir(data) / "packages" / pin.dir_name
+
+
+def _manifest_ok(pkg: Path, pin: PackagePin, *, full: bool) -> bool:
+    """True when ``pkg`` holds a complete extraction of ``pin``: manifest present with the pinned
+    integrity and, with ``full``, every listed file present with its recorded size and sha256."""
+    try:
+        man = json.loads((pkg / MANIFEST).read_text("utf-8"))
+    except (OSError, ValueError):
+        return False
+    if man.get("integrity") != pin.integrity or man.get("spec") != pin.spec:
+        return False
+    if not full:
+        return True
+    for rel, (size, digest) in man["files"].items():
+        p = pkg / rel
+        try:
+            if p.stat().st_size != size:
+                return False
+        except OSError:
+            return False
+        if _sha256(p) != digest:
+            return False
+    return True
+
+
+def _npm_pack(pin: PackagePin, into: Path) -> Path:
+    """Run ``npm pack NAME@VERSION`` with the tarball written into ``into``; returns its path."""
+    hint = (
+        f"fetch it on a machine with npm and registry access (`npm pack {pin.spec}`) and pass the folder "
+        f"holding {pin.tarball_name} with `callibench data prepare --from DIR`"
+    )
+    npm = shutil.which("npm")
+    if npm is None:
+        raise FetchError(f"cannot fetch {pin.spec}: `npm` is not on PATH; {hint}")
+    try:
+        proc = subprocess.run(
+            [npm, "pack", pin.spec, "--pack-destination", str(into), "--silent"],
+            cwd=into,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    except subprocess.TimeoutExpired as e:
+        raise FetchError(f"cannot fetch {pin.spec}: `npm pack` timed out (offline registry?); {hint}") from e
+    out = into / pin.tarball_name
+    if proc.returncode != 0 or not out.is_file():
+        err = (proc.stderr or proc.stdout).strip().splitlines()
+        last = err[-1] if err else f"exit status {proc.returncode}"
+        raise FetchError(f"cannot fetch {pin.spec}: `npm pack` failed ({last}); {hint}")
+    return out
+
+
+def _obtain_tarball(pin: PackagePin, data: Path, from_dir: Path | None) -> Path:
+    """A verified tarball of ``pin`` in ``<data>/tarballs``: the cached one if its checksum is
+    right, else copied from ``from_dir`` or fetched with npm, then checked and renamed in."""
+    tdir = data / "tarballs"
+    tdir.mkdir(parents=True, exist_ok=True)
+    cached = tdir / pin.tarball_name
+    if cached.is_file():
+        if sha512_integrity(cached) == pin.integrity:
+            return cached
+        cached.unlink()  # corrupt or replaced: fetch it again
+    with tempfile.TemporaryDirectory(dir=tdir, prefix=".fetch-") as tmp:
+        tmp_p = Path(tmp)
+        if from_dir is not None:
+            src = Path(from_dir) / pin.tarball_name
+            if not src.is_file():
+                raise FetchError(
+                    f"cannot find {pin.tarball_name} for {pin.spec} in {from_dir}; "
+                    f"create it with `npm pack {pin.spec}` and put it there"
+                )
+            got = tmp_p / pin.tarball_name
+            shutil.copyfile(src, got)
+            where = str(src)
+        else:
+            got = _npm_pack(pin, tmp_p)
+            where = f"npm pack {pin.spec}"
+        actual = sha512_integrity(got)
+        if actual != pin.integrity:
+            raise FetchError(
+                f"integrity mismatch for {pin.spec} from {where}: expected {pin.integrity}, got {actual}; "
+                "the tarball is not the pinned release"
+            )
+        os.replace(got, cached)
+    return cached
+
+
+def ensure_package(
+    pin: PackagePin,
+    data: str | os.PathLike[str] | None = None,
+    *,
+    from_dir: str | os.PathLike[str] | None = None,
+    verify: bool = True,
+    progress: bool = False,
+) -> tuple[Path, bool]:
+    """Make sure ``pin`` is fetched, verified and extracted under the data directory.
+
+    With ``verify`` every cached file is re-hashed against the manifest (a damaged entry is
+    rebuilt from its tarball; a damaged tarball is fetched again); without it a present
+    manifest with the pinned integrity is trusted (the fast path loaders use).
+
+    Returns (package folder, whether anything was done).
+    """
+    root = data_dir(data)
+    pkg = package_dir(pin, root)
+    if _manifest_ok(pkg, pin, full=verify):
+        return pkg, False
+    tarball = _obtain_tarball(pin, root, Path(from_dir) if from_dir is not None else None)
+    parent = pkg.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{pin.dir_name}.tmp-"))
+    try:
+        files = safe_extract(tarball, tmp / "p", progress=progress, desc=f"extract {pin.spec}")
+        man = {"spec": pin.spec, "integrity": pin.integrity, "licence": pin.licence, "files": files}
+        (tmp / "p" / MANIFEST).write_text(json.dumps(man, ensure_ascii=False), "utf-8")
+        if pkg.exists():
+            # Move the stale entry aside first so the final rename is a single step.
+            stale = Path(tempfile.mkdtemp(dir=parent, prefix=f".{pin.dir_name}.old-"))
+            os.replace(pkg, stale / "p")
+            shutil.rmtree(stale, ignore_errors=True)
+        os.replace(tmp / "p", pkg)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return pkg, True
+
+
+def prepare_packages(
+    data: str | os.PathLike[str] | None = None,
+    *,
+    from_dir: str | os.PathLike[str] | None = None,
+    pins: Iterable[PackagePin] = PINS,
+    progress: bool = True,
+) -> dict[str, bool]:
+    """Fetch, verify and extract every pinned package. Returns {spec: whether it was (re)built}."""
+    from tqdm import tqdm
+
+    pins = list(pins)
+    done: dict[str, bool] = {}
+    for pin in tqdm(pins, desc="packages", unit="pkg", disable=not progress):
+        _, did = ensure_package(pin, data, from_dir=from_dir, verify=True, progress=progress)
+        done[pin.spec] = did
+    return done

@@ -1,0 +1,179 @@
+"""Outlines -> pixels: SVG path parsing, curve flattening, the 1024 box / em box mapping onto
+the Canvas, and supersampled nonzero-winding polygon filling.
+
+Coordinates:
+
+* Make Me a Hanzi / hanzi-writer-data ("box units"): a 1024 x 1024 box, x right from 0 to
+  1024, y up from -124 to 900 (the em box of Arphic KaitiM GB: 1024 units per em, ascent 900,
+  descent 124).
+* The box fills the character cell: x_mm = X * size_mm / 1024, y_mm = (Y + 124) * size_mm / 1024,
+  so the box's lower-left corner (0, -124) is the paper-frame origin and its upper-right
+  corner (1024, 900) is (size_mm, size_mm). A font's em box maps the same way with its own
+  units per em and descent (:func:`em_box_to_mm`).
+"""
+
+from __future__ import annotations
+
+import re
+
+import cv2
+import numpy as np
+
+from ...canvas import Canvas
+
+__all__ = [
+    "BOX_SIZE",
+    "BOX_Y_MIN",
+    "parse_svg_path",
+    "box_to_mm",
+    "em_box_to_mm",
+    "fill_contours_px",
+    "fill_contours_mm",
+    "circle_contour",
+]
+
+BOX_SIZE = 1024.0  # units per edge of the Make Me a Hanzi box
+BOX_Y_MIN = -124.0  # y of the box's bottom edge (the font's descent)
+
+_TOKEN = re.compile(r"[MmLlHhVvQqCcZz]|[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+_ARGS = {"M": 2, "L": 2, "H": 1, "V": 1, "Q": 4, "C": 6, "Z": 0}
+
+
+def _segments_for(length: float, tol: float) -> int:
+    """Number of line segments for a curve whose control polygon is ``length`` long, so that
+    the chord error stays below about ``tol`` (same units)."""
+    return int(np.clip(np.ceil(np.sqrt(max(length, 0.0) / max(tol, 1e-9))), 2, 64))
+
+
+def _quad(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, tol: float) -> np.ndarray:
+    n = _segments_for(np.linalg.norm(p1 - p0) + np.linalg.norm(p2 - p1), tol)
+    t = np.linspace(0.0, 1.0, n + 1)[1:, None]
+    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * p1 + t**2 * p2
+
+
+def _cubic(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, tol: float) -> np.ndarray:
+    n = _segments_for(np.linalg.norm(p1 - p0) + np.linalg.norm(p2 - p1) + np.linalg.norm(p3 - p2), tol)
+    t = np.linspace(0.0, 1.0, n + 1)[1:, None]
+    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+
+
+def parse_svg_path(d: str, tol: float = 0.5) -> list[np.ndarray]:
+    """Parse an SVG path string (M, L, H, V, Q, C, Z, absolute and relative) into closed
+    polygons, curves flattened to chord error about ``tol`` path units.
+
+    Returns a list of (N, 2) float64 contours in the path's own units; each subpath is one
+    contour (implicitly closed, as a fill).
+    """
+    tokens = _TOKEN.findall(d)
+    contours: list[np.ndarray] = []
+    cur: list[np.ndarray] = []
+    pos = np.zeros(2)
+    start = np.zeros(2)
+    cmd = ""
+    i = 0
+
+    def close() -> None:
+        if len(cur) >= 3:
+            contours.append(np.vstack(cur))
+        cur.clear()
+
+    while i < len(tokens):
+        tok = tokens[i]
+        if tok.isalpha():
+            cmd = tok
+            i += 1
+            if cmd in "Zz":
+                close()
+                pos = start.copy()
+                continue
+        elif not cmd:
+            raise ValueError(f"SVG path {d[:40]!r}... starts with a number, expected a command")
+        up = cmd.upper()
+        n = _ARGS[up]
+        if i + n > len(tokens) or any(t.isalpha() for t in tokens[i : i + n]):
+            raise ValueError(f"SVG path command {cmd!r} needs {n} numbers near token {i} of {d[:60]!r}")
+        a = np.array([float(t) for t in tokens[i : i + n]])
+        i += n
+        rel = cmd.islower()
+        if up == "M":
+            close()
+            pos = a + pos if rel else a
+            start = pos.copy()
+            cur.append(pos[None, :])
+            cmd = "l" if rel else "L"  # further pairs after M are line-tos
+        elif up == "L":
+            pos = a + pos if rel else a
+            cur.append(pos[None, :])
+        elif up == "H":
+            pos = np.array([a[0] + pos[0] if rel else a[0], pos[1]])
+            cur.append(pos[None, :])
+        elif up == "V":
+            pos = np.array([pos[0], a[0] + pos[1] if rel else a[0]])
+            cur.append(pos[None, :])
+        elif up == "Q":
+            c1, end = (a[:2] + pos, a[2:] + pos) if rel else (a[:2], a[2:])
+            cur.append(_quad(pos, c1, end, tol))
+            pos = end
+        elif up == "C":
+            c1, c2, end = (a[:2] + pos, a[2:4] + pos, a[4:] + pos) if rel else (a[:2], a[2:4], a[4:])
+            cur.append(_cubic(pos, c1, c2, end, tol))
+            pos = end
+    close()
+    return contours
+
+
+def box_to_mm(xy_box: np.ndarray, canvas: Canvas) -> np.ndarray:
+    """Make Me a Hanzi box coordinates (..., 2) -> paper-frame mm (..., 2): the 1024 box
+    (x 0..1024, y -124..900) fills the cell."""
+    return em_box_to_mm(xy_box, canvas, units_per_em=BOX_SIZE, descent=-BOX_Y_MIN)
+
+
+def em_box_to_mm(xy: np.ndarray, canvas: Canvas, *, units_per_em: float, descent: float) -> np.ndarray:
+    """Font units (..., 2) -> paper-frame mm (..., 2): the em square from x = 0 and
+    y = -descent (descent > 0, below the baseline) fills the cell."""
+    p = np.asarray(xy, dtype=np.float64)
+    s = canvas.size_mm / units_per_em
+    return np.stack([p[..., 0] * s, (p[..., 1] + descent) * s], axis=-1)
+
+
+def fill_contours_px(contours: list[np.ndarray], shape: tuple[int, int], ss: int = 4) -> np.ndarray:
+    """Fill closed contours given in continuous pixel coordinates (u right, v down; pixel
+    (j, i) covers [i, i+1) x [j, j+1)) with the nonzero winding rule, supersampled ``ss`` x
+    ``ss`` per pixel.
+
+    Winding: each simple contour adds +1 or -1 (by its orientation) inside itself; a pixel
+    sample is ink where the sum is nonzero. This matches TrueType/CFF and SVG "nonzero" fills
+    for the simple contours fonts use, where even-odd filling would punch holes where two
+    contours overlap.
+
+    Returns coverage float32 (H, W) in [0, 1].
+    """
+    H, W = shape
+    acc = np.zeros((H * ss, W * ss), dtype=np.int16)
+    shift = 4  # fixed-point sub-sample precision for cv2.fillPoly
+    for c in contours:
+        c = np.asarray(c, dtype=np.float64)
+        if len(c) < 3:
+            continue
+        x, y = c[:, 0], c[:, 1]
+        area2 = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+        if area2 == 0.0:
+            continue
+        # Continuous coordinate U lands on sample index U*ss - 0.5 (cv2 samples at integer centres).
+        pts = np.round((c * ss - 0.5) * (1 << shift)).astype(np.int32)
+        one = np.zeros_like(acc, dtype=np.uint8)
+        cv2.fillPoly(one, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
+        acc += np.int16(1 if area2 > 0 else -1) * one.astype(np.int16)
+    ink = (acc != 0).astype(np.float32)
+    return ink.reshape(H, ss, W, ss).mean(axis=(1, 3)).astype(np.float32)
+
+
+def fill_contours_mm(contours_mm: list[np.ndarray], canvas: Canvas, ss: int = 4) -> np.ndarray:
+    """Fill closed contours in paper-frame mm on ``canvas``; coverage float32 (H, W)."""
+    return fill_contours_px([canvas.mm_to_px(c) for c in contours_mm], canvas.shape, ss)
+
+
+def circle_contour(center: np.ndarray, radius: float, n: int = 24) -> np.ndarray:
+    """A counter-clockwise circle polygon (n, 2) around ``center`` with ``radius`` (same units)."""
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return np.asarray(center, dtype=np.float64) + radius * np.stack([np.cos(a), np.sin(a)], axis=-1)
