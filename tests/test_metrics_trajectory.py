@@ -322,3 +322,17 @@ def test_bad_n_raises(n) -> None:
 def test_integer_positions_are_accepted() -> None:
     ints = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0]], dtype=np.int64)
     assert rmse(ints, ints.astype(float)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_position_only_preparation_matches_full_preparation() -> None:
+    # The position metrics skip the orientation slerp; their points and alignment must be
+    # those the orientation metric uses.
+    rng = np.random.default_rng(11)
+    pos = np.cumsum(rng.random((200, 3)), axis=0)
+    pos[50] = pos[49]  # a repeated point
+    t = _traj(pos, _quats(11, 200))
+    ref = _walk(12, 150)
+    full, quick = prepare_paths(t, ref, n=97), prepare_paths(t, ref, n=97, orientation=False)
+    assert quick.pred_quat is None and full.pred_quat is not None
+    np.testing.assert_allclose(quick.pred, full.pred, atol=1e-9)
+    np.testing.assert_allclose(quick.rotation, full.rotation, atol=1e-9)

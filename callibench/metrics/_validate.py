@@ -24,7 +24,7 @@ __all__ = [
 
 
 def check_image(name: str, image: object) -> np.ndarray:
-    """A coverage image (H, W), floating dtype, finite, in [0, 1] -> float64 (H, W).
+    """Check a coverage image (H, W): floating dtype, finite, in [0, 1]; return it unchanged.
 
     Integer and bool arrays are refused rather than coerced: an 8-bit scan has the
     opposite polarity (0 = black ink) and must go through
@@ -44,15 +44,18 @@ def check_image(name: str, image: object) -> np.ndarray:
             else "convert an 8-bit scan with callibench.canvas.to_coverage (0 = black ink there, 1 = ink here)"
         )
         raise ValueError(f"{name} must have a floating dtype (coverage in [0, 1], 1 = ink), got {image.dtype}; {hint}")
-    im = image.astype(np.float64, copy=False)
-    finite = np.isfinite(im)
-    if not finite.all():
-        r, c = np.argwhere(~finite)[0]
-        raise ValueError(f"{name} has a non-finite value at pixel (row {r}, column {c})")
-    lo, hi = float(im.min()), float(im.max())
-    if lo < 0.0 or hi > 1.0:
-        raise ValueError(f"{name} must lie in [0, 1] (coverage, 1 = ink), got values in [{lo:.6g}, {hi:.6g}]")
-    return im
+    # min/max propagate NaN and see +-inf, so one pass of each checks finiteness and range;
+    # the slower search for the offending pixel runs only on failure.
+    lo, hi = image.min(), image.max()
+    if not (lo >= 0.0 and hi <= 1.0):
+        finite = np.isfinite(image)
+        if not finite.all():
+            r, c = np.argwhere(~finite)[0]
+            raise ValueError(f"{name} has a non-finite value at pixel (row {r}, column {c})")
+        raise ValueError(
+            f"{name} must lie in [0, 1] (coverage, 1 = ink), got values in [{float(lo):.6g}, {float(hi):.6g}]"
+        )
+    return image
 
 
 def check_image_pair(pred: object, ref: object) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,9 @@ __all__ = ["DEFAULT_N_POINTS", "PreparedPaths", "prepare_paths", "resample_path"
 DEFAULT_N_POINTS = 256
 
 
-def resample_path(name: str, path: Trajectory | np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+def resample_path(
+    name: str, path: Trajectory | np.ndarray, n: int, *, orientation: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Resample a trajectory argument to ``n`` points equally spaced in 3-D arc length.
 
     Args:
@@ -36,6 +38,8 @@ def resample_path(name: str, path: Trajectory | np.ndarray, n: int) -> tuple[np.
         path: a Trajectory, an (N, 3) array of positions in mm, or an (N, 7) array of
             positions then unit quaternions xyzw; N >= 2.
         n: number of output points, >= 2.
+        orientation: resample orientations too; False skips the slerp and returns None
+            for them (positions are the same either way).
 
     Returns:
         (positions (n, 3) mm, quaternions (n, 4) xyzw or None when ``path`` carries no
@@ -44,7 +48,7 @@ def resample_path(name: str, path: Trajectory | np.ndarray, n: int) -> tuple[np.
     """
     n = check_n_points(n)
     pos, quat = as_path(name, path)
-    if quat is None:
+    if quat is None or not orientation:
         (rp,) = resample_polyline(pos, n)
         return rp, None
     traj = path if isinstance(path, Trajectory) else Trajectory(np.arange(len(pos), dtype=np.float64), pos, quat)
@@ -105,7 +109,11 @@ class PreparedPaths:
 
 
 def prepare_paths(
-    pred: Trajectory | np.ndarray, ref: Trajectory | np.ndarray, *, n: int = DEFAULT_N_POINTS
+    pred: Trajectory | np.ndarray,
+    ref: Trajectory | np.ndarray,
+    *,
+    n: int = DEFAULT_N_POINTS,
+    orientation: bool = True,
 ) -> PreparedPaths:
     """Resample both paths to ``n`` points by arc length, centre their xy, and compute the
     Kabsch alignment of the prediction onto the reference.
@@ -117,10 +125,12 @@ def prepare_paths(
     Args:
         pred, ref: Trajectory, (N, 3) positions in mm, or (N, 7) positions + xyzw; N >= 2.
         n: resampling size, >= 2 (default 256).
+        orientation: also resample orientations (False: ``pred_quat`` and ``ref_quat``
+            are None; the position metrics use this to skip the slerp).
     """
     n = check_n_points(n)
-    p, pq = resample_path("pred", pred, n)
-    r, rq = resample_path("ref", ref, n)
+    p, pq = resample_path("pred", pred, n, orientation=orientation)
+    r, rq = resample_path("ref", ref, n, orientation=orientation)
     p = p.copy()
     r = r.copy()
     p[:, :2] -= p[:, :2].mean(axis=0)

@@ -20,10 +20,10 @@ DEFAULT_THRESHOLD = 0.5
 PSNR_CAP_DB = 100.0
 
 
-def _ink(checked: np.ndarray, original: np.ndarray, threshold: float) -> np.ndarray:
-    """``checked >= threshold`` with the threshold first rounded to the precision of the
+def _ink(image: np.ndarray, threshold: float) -> np.ndarray:
+    """``image >= threshold`` with the threshold first rounded to the precision of the
     image's own dtype, so that a float32 pixel stored as 0.7 is ink at threshold 0.7."""
-    return checked >= float(np.asarray(threshold, dtype=original.dtype))
+    return image >= image.dtype.type(threshold)
 
 
 def binarize(image: np.ndarray, threshold: float = DEFAULT_THRESHOLD, *, name: str = "image") -> np.ndarray:
@@ -39,7 +39,7 @@ def binarize(image: np.ndarray, threshold: float = DEFAULT_THRESHOLD, *, name: s
         (H, W) bool, True = ink.
     """
     t = check_threshold(threshold)
-    return _ink(check_image(name, image), image, t)
+    return _ink(check_image(name, image), t)
 
 
 def iou(pred: np.ndarray, ref: np.ndarray, *, threshold: float = DEFAULT_THRESHOLD) -> float:
@@ -63,7 +63,7 @@ def iou(pred: np.ndarray, ref: np.ndarray, *, threshold: float = DEFAULT_THRESHO
     """
     t = check_threshold(threshold)
     p, r = check_image_pair(pred, ref)
-    pm, rm = _ink(p, pred, t), _ink(r, ref, t)
+    pm, rm = _ink(p, t), _ink(r, t)
     union = int(np.count_nonzero(pm | rm))
     if union == 0:
         return 1.0
@@ -96,7 +96,7 @@ def cldice(pred: np.ndarray, ref: np.ndarray, *, threshold: float = DEFAULT_THRE
     """
     t = check_threshold(threshold)
     p, r = check_image_pair(pred, ref)
-    vp, vr = _ink(p, pred, t), _ink(r, ref, t)
+    vp, vr = _ink(p, t), _ink(r, t)
     p_empty, r_empty = not vp.any(), not vr.any()
     if p_empty and r_empty:
         return 1.0
@@ -134,8 +134,8 @@ def psnr(pred: np.ndarray, ref: np.ndarray, *, data_range: float = 1.0) -> float
     """
     dr = check_positive("data_range", data_range)
     p, r = check_image_pair(pred, ref)
-    d = p - r
-    mse = float(np.mean(d * d))
+    d = p.astype(np.float64) - r.astype(np.float64)
+    mse = float(np.mean(np.square(d)))
     if mse == 0.0:
         return PSNR_CAP_DB
     return float(min(PSNR_CAP_DB, 10.0 * np.log10(dr * dr / mse)))

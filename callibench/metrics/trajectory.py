@@ -47,7 +47,7 @@ def xyz_cosine(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> f
         If both preprocessed paths are all zero (a single point on the paper at the xy
         centre) -> 1.0; if exactly one is -> 0.0.
     """
-    pp = prepare_paths(pred, ref, n=n)
+    pp = prepare_paths(pred, ref, n=n, orientation=False)
     npn, nrn = float(np.linalg.norm(pp.pred)), float(np.linalg.norm(pp.ref))
     if npn == 0.0 and nrn == 0.0:
         return 1.0
@@ -71,7 +71,7 @@ def rmse(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float:
         RMSE in mm, in [0, inf); lower is better, 0 for paths equal up to a rigid motion.
         Invariant to any rigid motion of the prediction.
     """
-    pp = prepare_paths(pred, ref, n=n)
+    pp = prepare_paths(pred, ref, n=n, orientation=False)
     diff = pp.pred_rigid - pp.ref
     return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
 
@@ -92,7 +92,7 @@ def frechet(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> floa
         motion. Invariant to any rigid motion of the prediction; at least the Hausdorff
         distance between the two aligned point sets.
     """
-    pp = prepare_paths(pred, ref, n=n)
+    pp = prepare_paths(pred, ref, n=n, orientation=False)
     return discrete_frechet(pp.pred_rigid, pp.ref)
 
 
