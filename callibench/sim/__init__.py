@@ -1,1 +1,34 @@
-"""callibench.sim"""
+"""callibench.sim: the particle bristle-bundle simulator of the paper's Sec. III-C, the
+contact cross-sections it produces, and the ink it deposits (eq. 5).
+
+Public API::
+
+    from callibench.sim import BrushParams, simulate, simulate_batch, SimResult
+    res = simulate(traj, BrushParams(), canvas, seed=0)
+    res.ink          # float32 (H, W) coverage in [0, 1]
+    res.contact      # ContactStates: c (T,), mu (T, 2), sigma (T,), F (T, 64)
+    res.contours     # (T, 128, 2) mm, NaN off contact
+    res.chi          # (T,) contact fraction
+    res.n_clamped    # frames whose pose was clamped at the paper
+
+This package never imports ``callibench.forward``.
+"""
+
+from .brush import BrushGeometry, make_brush
+from .ink import InkAccumulator, polygon_coverage
+from .params import BrushParams
+from .section import footprint_contour
+from .simulator import SimResult, prepare_poses, simulate, simulate_batch
+
+__all__ = [
+    "BrushParams",
+    "BrushGeometry",
+    "make_brush",
+    "SimResult",
+    "simulate",
+    "simulate_batch",
+    "prepare_poses",
+    "footprint_contour",
+    "InkAccumulator",
+    "polygon_coverage",
+]

@@ -1,0 +1,250 @@
+"""Contact states C_t = (c_t, mu_t, sigma_t, F_t): the brush-paper contact cross-section
+of one frame in the paper's Fourier representation (Sec. III-D.1).
+
+Shared by the particle simulator (``callibench.sim``, which produces the targets) and the
+neural surrogate (``callibench.forward``, which predicts them). Pure numpy; no import of
+either package.
+
+Fixed layout (every producer and consumer relies on it):
+
+* A contour is ``N_POINTS = 128`` points (x, y) in mm in the paper frame, closed
+  implicitly (point 127 connects back to point 0), resampled at equal arc length,
+  running counter-clockwise, starting at the point whose polar angle about the centroid
+  is nearest 0 (the +x direction from the centroid).
+* ``mu`` (2,) mm is the centroid, the mean of the 128 points (the DFT's DC term).
+* ``sigma`` mm is the RMS radius, sqrt(mean |p_i - mu|^2).
+* The centred, scale-normalised contour z_i = ((x_i - mu_x) + 1j (y_i - mu_y)) / sigma
+  has Fourier coefficients c_k = (1/128) sum_i z_i exp(-2 pi 1j k i / 128) (numpy's FFT
+  divided by 128, so that z_i = sum_k c_k exp(+2 pi 1j k i / 128)). Keeping 16 positive
+  and 16 negative frequencies gives
+  ``F = [Re c_1..c_16, Re c_-1..c_-16, Im c_1..c_16, Im c_-1..c_-16]`` in R^64.
+  Since sum_{k != 0} |c_k|^2 = 1 for the full spectrum, |F| <= 1.
+* ``c`` is the contact probability in [0, 1] (the simulator's targets are 0 or 1).
+* Packed per frame as ``STATE_DIM = 68`` numbers: [c, mu_x, mu_y, sigma, F_0..F_63].
+
+Decoding is an inverse FFT of the 32 kept coefficients back to 128 points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "N_POINTS",
+    "N_FREQ",
+    "F_DIM",
+    "STATE_DIM",
+    "ContactStates",
+    "canonicalize_contour",
+    "encode_contour",
+    "encode_canonical",
+    "decode_contour",
+    "fourier_encode_normalized",
+    "fourier_decode_normalized",
+    "resample_closed",
+    "signed_area",
+]
+
+N_POINTS = 128
+N_FREQ = 16
+F_DIM = 4 * N_FREQ
+STATE_DIM = 4 + F_DIM
+
+# FFT bin indices in the F layout order: +1..+16 then -1..-16.
+_BINS = np.concatenate([np.arange(1, N_FREQ + 1), -np.arange(1, N_FREQ + 1)]) % N_POINTS
+
+
+def signed_area(points: np.ndarray) -> np.ndarray:
+    """Shoelace signed area (...,) in mm^2 of closed polygons (..., M, 2); > 0 when counter-clockwise."""
+    p = np.asarray(points, dtype=np.float64)
+    x, y = p[..., 0], p[..., 1]
+    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+
+
+def resample_closed(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
+    """Resample a closed polygon (M, 2) to ``n`` points at equal arc length, starting at point 0.
+
+    The polygon is closed implicitly (last point joins the first). A polygon of zero
+    perimeter returns ``n`` copies of its first point.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 1:
+        raise ValueError(f"contour must have shape (M, 2) in mm with M >= 1, got {p.shape}")
+    closed = np.concatenate([p, p[:1]], axis=0)
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=-1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0.0:
+        return np.repeat(p[:1], n, axis=0)
+    keep = np.concatenate([[True], seg > 0])
+    s_k, c_k = s[keep], closed[keep]
+    target = np.arange(n) * (total / n)
+    return np.stack([np.interp(target, s_k, c_k[:, 0]), np.interp(target, s_k, c_k[:, 1])], axis=-1)
+
+
+def _ray_start_index(p: np.ndarray, centre: np.ndarray) -> tuple[int, float]:
+    """Where the ray from ``centre`` along +x first leaves the closed polygon ``p`` (M, 2):
+    (edge index i, fraction f along edge i -> i+1). Falls back to the vertex of smallest
+    |polar angle| when no edge crosses the ray (centre outside a strongly concave shape)."""
+    d = p - centre
+    q = np.roll(d, -1, axis=0)
+    # Edges that cross the +x half-line y = 0, x > 0.
+    crosses = (d[:, 1] < 0) & (q[:, 1] >= 0) | (d[:, 1] >= 0) & (q[:, 1] < 0)
+    dy = q[:, 1] - d[:, 1]
+    f = np.where(crosses, -d[:, 1] / np.where(dy == 0, 1.0, dy), 0.0)
+    xc = d[:, 0] + f * (q[:, 0] - d[:, 0])
+    ok = crosses & (xc > 0)
+    if np.any(ok):
+        # The farthest crossing is on the outer boundary for any shape.
+        i = int(np.flatnonzero(ok)[np.argmax(xc[ok])])
+        return i, float(f[i])
+    ang = np.abs(np.arctan2(d[:, 1], d[:, 0]))
+    return int(np.argmin(ang)), 0.0
+
+
+def canonicalize_contour(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
+    """A closed contour (M, 2) in mm, any orientation and start -> the fixed layout (n, 2):
+    counter-clockwise, equal arc length, starting at the point whose polar angle about
+    the centroid is nearest 0.
+
+    The start is placed where the ray from the perimeter centroid along +x leaves the
+    polygon, then the contour is resampled from there and finally rolled
+    so that point 0 is the sample of smallest |polar angle| about the mean of the n points.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 1:
+        raise ValueError(f"contour must have shape (M, 2) in mm with M >= 1, got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("contour has non-finite points")
+    if signed_area(p) < 0:
+        p = p[::-1]
+    # Perimeter centroid: the limit of the mean of equal-arc-length samples.
+    q = np.roll(p, -1, axis=0)
+    seg = np.linalg.norm(q - p, axis=-1)
+    total = seg.sum()
+    centre = ((p + q) * 0.5 * seg[:, None]).sum(axis=0) / total if total > 0 else p.mean(axis=0)
+    i, f = _ray_start_index(p, centre)
+    start = p[i] + f * (q[i] - p[i])
+    rolled = np.concatenate([start[None], p[i + 1 :], p[: i + 1]], axis=0)
+    out = resample_closed(rolled, n)
+    d = out - out.mean(axis=0)
+    if np.any(np.abs(d) > 0):
+        out = np.roll(out, -int(np.argmin(np.abs(np.arctan2(d[:, 1], d[:, 0])))), axis=0)
+    return out
+
+
+def fourier_encode_normalized(z: np.ndarray) -> np.ndarray:
+    """Centred, scale-normalised contours (..., 128, 2) -> F (..., 64) in the fixed layout."""
+    z = np.asarray(z, dtype=np.float64)
+    if z.shape[-2:] != (N_POINTS, 2):
+        raise ValueError(f"normalised contours must have shape (..., {N_POINTS}, 2), got {z.shape}")
+    c = np.fft.fft(z[..., 0] + 1j * z[..., 1], axis=-1) / N_POINTS
+    kept = c[..., _BINS]
+    return np.concatenate([kept.real, kept.imag], axis=-1)
+
+
+def fourier_decode_normalized(F: np.ndarray) -> np.ndarray:
+    """F (..., 64) -> centred, scale-normalised contours (..., 128, 2) by inverse FFT."""
+    F = np.asarray(F, dtype=np.float64)
+    if F.shape[-1] != F_DIM:
+        raise ValueError(f"F must have a last axis of length {F_DIM}, got shape {F.shape}")
+    spec = np.zeros(F.shape[:-1] + (N_POINTS,), dtype=np.complex128)
+    spec[..., _BINS] = F[..., : 2 * N_FREQ] + 1j * F[..., 2 * N_FREQ :]
+    z = np.fft.ifft(spec, axis=-1) * N_POINTS
+    return np.stack([z.real, z.imag], axis=-1)
+
+
+def encode_contour(contour: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed contours (..., M, 2) in mm -> (mu (..., 2) mm, sigma (...,) mm, F (..., 64)).
+
+    Each contour is first brought to the fixed layout (:func:`canonicalize_contour`). A
+    contour that is a single point has sigma = 0 and F = 0.
+    """
+    c = np.asarray(contour, dtype=np.float64)
+    if c.ndim < 2 or c.shape[-1] != 2:
+        raise ValueError(f"contour must have shape (..., M, 2) in mm, got {c.shape}")
+    lead = c.shape[:-2]
+    flat = c.reshape((-1,) + c.shape[-2:])
+    canon = np.stack([canonicalize_contour(x) for x in flat]) if len(flat) else np.zeros((0, N_POINTS, 2))
+    mu, sigma, F = encode_canonical(canon)
+    return mu.reshape(lead + (2,)), sigma.reshape(lead), F.reshape(lead + (F_DIM,))
+
+
+def decode_contour(mu: np.ndarray, sigma: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(mu (..., 2) mm, sigma (...,) mm, F (..., 64)) -> contours (..., 128, 2) in mm."""
+    mu = np.asarray(mu, dtype=np.float64)
+    sigma = np.asarray(sigma, dtype=np.float64)
+    z = fourier_decode_normalized(F)
+    return mu[..., None, :] + sigma[..., None, None] * z
+
+
+@dataclass
+class ContactStates:
+    """Contact states of T frames.
+
+    Attributes:
+        c: (T,) contact probability in [0, 1] (simulator targets: 1 = contact, 0 = none).
+        mu: (T, 2) contour centroid in mm, paper frame; 0 where c = 0.
+        sigma: (T,) RMS radius of the contour in mm; 0 where c = 0.
+        F: (T, 64) Fourier shape coefficients in the fixed layout; 0 where c = 0.
+    """
+
+    c: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    F: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.c = np.asarray(self.c, dtype=np.float64)
+        self.mu = np.asarray(self.mu, dtype=np.float64)
+        self.sigma = np.asarray(self.sigma, dtype=np.float64)
+        self.F = np.asarray(self.F, dtype=np.float64)
+        T = self.c.shape[0] if self.c.ndim == 1 else -1
+        if self.c.ndim != 1 or self.mu.shape != (T, 2) or self.sigma.shape != (T,) or self.F.shape != (T, F_DIM):
+            raise ValueError(
+                f"ContactStates needs c (T,), mu (T, 2), sigma (T,), F (T, {F_DIM}); got "
+                f"{self.c.shape}, {self.mu.shape}, {self.sigma.shape}, {self.F.shape}"
+            )
+
+    def __len__(self) -> int:
+        return int(self.c.shape[0])
+
+    @classmethod
+    def empty(cls, T: int) -> "ContactStates":
+        """T frames without contact."""
+        return cls(np.zeros(T), np.zeros((T, 2)), np.zeros(T), np.zeros((T, F_DIM)))
+
+    def to_array(self) -> np.ndarray:
+        """Packed (T, 68): [c, mu_x, mu_y, sigma, F_0..F_63] per frame."""
+        return np.concatenate([self.c[:, None], self.mu, self.sigma[:, None], self.F], axis=-1)
+
+    @classmethod
+    def from_array(cls, a: np.ndarray) -> "ContactStates":
+        """Inverse of :meth:`to_array`; ``a`` is (T, 68)."""
+        a = np.asarray(a, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != STATE_DIM:
+            raise ValueError(f"packed contact states must have shape (T, {STATE_DIM}), got {a.shape}")
+        return cls(a[:, 0], a[:, 1:3], a[:, 3], a[:, 4:])
+
+    def contours(self, threshold: float = 0.5) -> np.ndarray:
+        """Decoded contours (T, 128, 2) in mm; NaN for frames with c < ``threshold``."""
+        out = decode_contour(self.mu, self.sigma, self.F)
+        out[self.c < threshold] = np.nan
+        return out
+
+
+def encode_canonical(canon: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`encode_contour` for contours (..., 128, 2) already in the fixed layout
+    (e.g. from :func:`canonicalize_contour`); vectorised, no per-contour work."""
+    canon = np.asarray(canon, dtype=np.float64)
+    if canon.shape[-2:] != (N_POINTS, 2):
+        raise ValueError(f"canonical contours must have shape (..., {N_POINTS}, 2), got {canon.shape}")
+    mu = canon.mean(axis=-2)
+    d = canon - mu[..., None, :]
+    sigma = np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=-1))
+    safe = np.where(sigma > 1e-12, sigma, 1.0)
+    F = fourier_encode_normalized(d / safe[..., None, None])
+    F[sigma <= 1e-12] = 0.0
+    return mu, sigma, F

@@ -1,0 +1,68 @@
+"""Contact cross-section: the xy positions of a frame's contact particles -> one closed
+outer contour -> 128 points in the fixed layout of :mod:`callibench.contact`.
+
+The particles are marked on a local occupancy grid (cell ``grid_mm``), each grown to a
+disc of ``splat_radius_mm`` (the paper area a bristle wets), then morphologically closed
+so that neighbouring bristles join into one footprint, and the outer boundary is traced
+with ``cv2.findContours``. If the closed footprint still falls apart, the largest piece
+is kept when it holds nearly all the area; otherwise the convex hull of all pieces is the
+contour, so the result is always one closed curve.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..contact import N_POINTS, canonicalize_contour
+from .params import BrushParams
+
+__all__ = ["footprint_contour"]
+
+# A stray piece smaller than this share of the footprint area is dropped rather than
+# bridged by a convex hull (a lone bristle touching beside the main contact).
+_KEEP_LARGEST_SHARE = 0.95
+
+
+def _disc(radius_px: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+
+
+def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
+    """Contact particle positions (n, 2) mm, n >= 1 -> the footprint contour (128, 2) mm,
+    counter-clockwise, equal arc length, starting at polar angle nearest 0 about its centroid."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
+        raise ValueError(f"contact particles must have shape (n, 2) with n >= 1, got {xy.shape}")
+    h = float(params.grid_mm)
+    close_mm = max(params.close_radius_mm, 0.6 * params.segment_mm)
+    # A coarser grid for very large footprints keeps the morphology cost bounded.
+    extent = float(np.max(xy.max(axis=0) - xy.min(axis=0)))
+    h = max(h, extent / 400.0)
+    r_splat = max(1, int(round(params.splat_radius_mm / h)))
+    r_close = int(round(close_mm / h))
+    margin = r_splat + r_close + 2
+    lo = xy.min(axis=0)
+    ij = np.floor((xy - lo) / h).astype(np.int64) + margin
+    W, H = int(ij[:, 0].max()) + margin + 1, int(ij[:, 1].max()) + margin + 1
+    occ = np.zeros((H, W), dtype=np.uint8)
+    occ[ij[:, 1], ij[:, 0]] = 255
+    occ = cv2.dilate(occ, _disc(r_splat))
+    if r_close > 0:
+        occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, _disc(r_close))
+    found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pieces = [c.reshape(-1, 2) for c in found if len(c) >= 1]
+    areas = np.array([cv2.contourArea(c.reshape(-1, 1, 2)) for c in pieces])
+    best = int(np.argmax(areas))
+    if len(pieces) == 1 or areas[best] >= _KEEP_LARGEST_SHARE * areas.sum():
+        pts = pieces[best]
+    else:
+        pts = cv2.convexHull(np.concatenate(pieces).reshape(-1, 1, 2)).reshape(-1, 2)
+    # Grid cell (i, j) has its centre at lo + (i - margin + 0.5) h.
+    mm = lo + (pts.astype(np.float64) - margin + 0.5) * h
+    if len(mm) < 3:
+        # A footprint of one or two cells: use the splat disc around its centre.
+        c = mm.mean(axis=0)
+        a = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+        mm = c + params.splat_radius_mm * np.stack([np.cos(a), np.sin(a)], axis=-1)
+    return canonicalize_contour(mm, N_POINTS)
