@@ -336,3 +336,49 @@ def test_position_only_preparation_matches_full_preparation() -> None:
     assert quick.pred_quat is None and full.pred_quat is not None
     np.testing.assert_allclose(quick.pred, full.pred, atol=1e-9)
     np.testing.assert_allclose(quick.rotation, full.rotation, atol=1e-9)
+
+
+# --- rotation="z": alignment about the paper normal only ----------------------------------
+
+
+def test_kabsch_about_z_recovers_a_z_rotation_and_matches_align_vectors_in_plane() -> None:
+    rng = np.random.default_rng(21)
+    moving = rng.normal(scale=10.0, size=(40, 3))
+    rz = Rotation.from_euler("z", 1.1)
+    t = np.array([3.0, -4.0, 2.0])
+    r, tt = kabsch(moving, rz.apply(moving) + t, rotation="z")
+    np.testing.assert_allclose(r, rz.as_matrix(), atol=1e-10)
+    np.testing.assert_allclose(tt, t, atol=1e-10)
+    # With noise: the z-only rotation is the 3-D optimum for the xy-projected points.
+    fixed = rz.apply(moving) + t + rng.normal(scale=1.0, size=moving.shape)
+    r, _ = kabsch(moving, fixed, rotation="z")
+    flat = np.array([1.0, 1.0, 0.0])
+    expected, _ = Rotation.align_vectors((fixed - fixed.mean(0)) * flat, (moving - moving.mean(0)) * flat)
+    np.testing.assert_allclose(r, expected.as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(r[2], [0.0, 0.0, 1.0], atol=1e-15)
+
+
+def test_mirrored_planar_path_three_d_alignment_flips_the_page_z_alignment_does_not() -> None:
+    # The caveat in docs/metrics.md: on the paper plane, a y-mirrored character is a
+    # 180-degree turn about x away from the original, so 3-D Kabsch matches it exactly.
+    ref = _walk(30, 120) * [1.0, 1.0, 0.0]
+    mirrored = ref * [1.0, -1.0, 1.0]
+    assert rmse(mirrored, ref) == pytest.approx(0.0, abs=1e-9)
+    assert rmse(mirrored, ref, rotation="z") > 1.0
+    assert frechet(mirrored, ref, rotation="z") > 1.0
+
+
+def test_z_alignment_invariant_to_z_rotation_and_translation_of_prediction() -> None:
+    pred, ref = _walk(31, 90), _walk(32, 110)
+    rz = Rotation.from_euler("z", -2.3)
+    moved = rz.apply(pred) + [10.0, 20.0, 3.0]
+    for fn in (rmse, frechet):
+        assert fn(moved, ref, rotation="z") == pytest.approx(fn(pred, ref, rotation="z"), rel=1e-9)
+    # Fewer rotations to choose from: the least-squares fit cannot improve. (Not so for
+    # Fréchet, which the alignment does not minimise.)
+    assert rmse(pred, ref, rotation="z") >= rmse(pred, ref) - 1e-9
+
+
+def test_bad_rotation_kind_raises() -> None:
+    with pytest.raises(ValueError, match="rotation must be 'xyz'"):
+        rmse(GOOD, GOOD, rotation="yaw")  # type: ignore[arg-type]

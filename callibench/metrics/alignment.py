@@ -10,12 +10,14 @@ Steps, applied identically to prediction and reference:
 
 The RMSE, Fréchet and orientation metrics then apply one more rigid alignment of the
 prediction onto the reference: the least-squares rotation about all three axes plus a
-3-D translation, no scale (Kabsch). See ``docs/metrics.md`` for why 3-D and not z only.
+3-D translation, no scale (Kabsch); ``rotation="z"`` restricts it to rotations about
+the paper normal. See ``docs/metrics.md`` for why 3-D is the default.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -56,16 +58,21 @@ def resample_path(
     return rs.pos, rs.quat
 
 
-def kabsch(moving: np.ndarray, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid motion (rotation about all axes and translation, no scale).
+def kabsch(
+    moving: np.ndarray, fixed: np.ndarray, *, rotation: Literal["xyz", "z"] = "xyz"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid motion: a proper rotation and a 3-D translation, no scale.
 
-    Finds the proper rotation R (det R = +1) and translation t minimising
-    sum_i |R moving_i + t - fixed_i|² (Kabsch 1976, SVD of the cross-covariance with the
-    reflection correction).
+    Finds the rotation R (det R = +1) and translation t minimising
+    sum_i |R moving_i + t - fixed_i|² (Kabsch 1976: SVD of the cross-covariance of the
+    centred points, with the reflection correction).
 
     Args:
         moving: (N, 3) points, mm.
         fixed: (N, 3) corresponding points, mm.
+        rotation: ``"xyz"`` (default) for any rotation in 3-D; ``"z"`` for rotations about
+            the paper normal only (the 2-D Kabsch problem on x, y; z is only translated),
+            which keeps the paper plane and the page's handedness fixed.
 
     Returns:
         (R (3, 3), t (3,) mm); the aligned points are ``moving @ R.T + t``.
@@ -76,11 +83,16 @@ def kabsch(moving: np.ndarray, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarra
     b = np.asarray(fixed, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or a.shape != b.shape:
         raise ValueError(f"moving and fixed must both have shape (N, 3), got {a.shape} and {b.shape}")
+    if rotation not in ("xyz", "z"):
+        raise ValueError(f"rotation must be 'xyz' (3-D) or 'z' (about the paper normal), got {rotation!r}")
     ca, cb = a.mean(axis=0), b.mean(axis=0)
-    h = (a - ca).T @ (b - cb)
+    k = 3 if rotation == "xyz" else 2
+    h = (a - ca)[:, :k].T @ (b - cb)[:, :k]
     u, _, vt = np.linalg.svd(h)
-    d = 1.0 if np.linalg.det(vt.T @ u.T) >= 0.0 else -1.0
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    corr = np.ones(k)
+    corr[-1] = 1.0 if np.linalg.det(vt.T @ u.T) >= 0.0 else -1.0
+    r = np.eye(3)
+    r[:k, :k] = vt.T @ np.diag(corr) @ u.T
     return r, cb - r @ ca
 
 
@@ -114,6 +126,7 @@ def prepare_paths(
     *,
     n: int = DEFAULT_N_POINTS,
     orientation: bool = True,
+    rotation: Literal["xyz", "z"] = "xyz",
 ) -> PreparedPaths:
     """Resample both paths to ``n`` points by arc length, centre their xy, and compute the
     Kabsch alignment of the prediction onto the reference.
@@ -127,6 +140,8 @@ def prepare_paths(
         n: resampling size, >= 2 (default 256).
         orientation: also resample orientations (False: ``pred_quat`` and ``ref_quat``
             are None; the position metrics use this to skip the slerp).
+        rotation: rotation of the rigid alignment, ``"xyz"`` (default, the registry's) or
+            ``"z"``; see :func:`kabsch`.
     """
     n = check_n_points(n)
     p, pq = resample_path("pred", pred, n, orientation=orientation)
@@ -135,5 +150,5 @@ def prepare_paths(
     r = r.copy()
     p[:, :2] -= p[:, :2].mean(axis=0)
     r[:, :2] -= r[:, :2].mean(axis=0)
-    rot, t = kabsch(p, r)
+    rot, t = kabsch(p, r, rotation=rotation)
     return PreparedPaths(p, r, pq, rq, rot, t)

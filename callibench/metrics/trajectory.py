@@ -15,6 +15,8 @@ Trajectory by a protocol), pass only its positions (``traj.pos``), so that
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from ..geometry import matrix_to_quat, quat_angle_between, quat_to_matrix
@@ -25,6 +27,7 @@ from .frechet import discrete_frechet
 __all__ = ["xyz_cosine", "rmse", "frechet", "orientation_mae"]
 
 PathLike = Trajectory | np.ndarray
+RotationKind = Literal["xyz", "z"]
 
 
 def xyz_cosine(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float:
@@ -57,7 +60,7 @@ def xyz_cosine(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> f
     return float(np.clip(c, -1.0, 1.0))
 
 
-def rmse(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float:
+def rmse(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS, rotation: RotationKind = "xyz") -> float:
     """Root-mean-square position error after rigid alignment, mm.
 
     RMSE = sqrt(mean_i |R p_i + t - r_i|²) over the n resampled point pairs, with (R, t)
@@ -66,17 +69,19 @@ def rmse(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float:
     Args:
         pred, ref: see the module docstring; positions in mm.
         n: resampling size, >= 2 (default 256).
+        rotation: ``"xyz"`` (default) or ``"z"``, the rotation allowed in the rigid
+            alignment (:func:`callibench.metrics.alignment.kabsch`).
 
     Returns:
         RMSE in mm, in [0, inf); lower is better, 0 for paths equal up to a rigid motion.
         Invariant to any rigid motion of the prediction.
     """
-    pp = prepare_paths(pred, ref, n=n, orientation=False)
+    pp = prepare_paths(pred, ref, n=n, orientation=False, rotation=rotation)
     diff = pp.pred_rigid - pp.ref
     return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
 
 
-def frechet(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float:
+def frechet(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS, rotation: RotationKind = "xyz") -> float:
     """Discrete Fréchet distance after rigid alignment, mm.
 
     :func:`callibench.metrics.frechet.discrete_frechet` between the rigidly aligned
@@ -86,17 +91,20 @@ def frechet(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> floa
     Args:
         pred, ref: see the module docstring; positions in mm.
         n: resampling size, >= 2 (default 256).
+        rotation: ``"xyz"`` (default) or ``"z"``, as in :func:`rmse`.
 
     Returns:
         Distance in mm, in [0, inf); lower is better, 0 for paths equal up to a rigid
         motion. Invariant to any rigid motion of the prediction; at least the Hausdorff
         distance between the two aligned point sets.
     """
-    pp = prepare_paths(pred, ref, n=n, orientation=False)
+    pp = prepare_paths(pred, ref, n=n, orientation=False, rotation=rotation)
     return discrete_frechet(pp.pred_rigid, pp.ref)
 
 
-def orientation_mae(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS) -> float | None:
+def orientation_mae(
+    pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS, rotation: RotationKind = "xyz"
+) -> float | None:
     """Mean angular error of brush orientation, degrees.
 
     Orientations are slerped at the same arc-length positions as the points. The
@@ -112,6 +120,7 @@ def orientation_mae(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS)
         pred, ref: see the module docstring; orientations come from a Trajectory or the
             last four columns of an (N, 7) array.
         n: resampling size, >= 2 (default 256).
+        rotation: ``"xyz"`` (default) or ``"z"``, as in :func:`rmse`.
 
     Returns:
         MAE in degrees, in [0, 180]; lower is better; 0 for identical orientations, 180
@@ -120,7 +129,7 @@ def orientation_mae(pred: PathLike, ref: PathLike, *, n: int = DEFAULT_N_POINTS)
         When the positions are collinear the Kabsch rotation about that line is not
         unique, and so neither is this value.
     """
-    pp = prepare_paths(pred, ref, n=n)
+    pp = prepare_paths(pred, ref, n=n, rotation=rotation)
     if pp.pred_quat is None or pp.ref_quat is None:
         return None
     q_aligned = matrix_to_quat(pp.rotation @ quat_to_matrix(pp.pred_quat))
