@@ -115,3 +115,18 @@ def test_cli_csv(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert "lacks column 't'" in err and "--time-col" in err
     assert main(["convert", "csv", str(bad), "-o", str(out / "x.mcap"), "--time-unit", "s", "--position-unit", "mm", "--time-col", "time"]) == 0
+
+
+def test_script_wrapper(tmp_path) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "convert_mocap_csv.py"
+    csv = write(tmp_path / "s.csv", ["0,1,2,3,0,0,0,1", "0.5,1,2,4,0,0,0,1"])
+    p = subprocess.run(
+        [sys.executable, str(script), str(csv), "-o", str(tmp_path / "s.mcap"), "--time-unit", "s", "--position-unit", "mm"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 0, p.stderr
+    np.testing.assert_allclose(read_sample(tmp_path / "s.mcap").trajectory.pos, [[1, 2, 3], [1, 2, 4]], atol=1e-9)

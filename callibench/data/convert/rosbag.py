@@ -145,10 +145,9 @@ def convert_rosbag(
         itopic = None if image_topic is None else _pick_topic(path, topics, image_topic, IMAGE_MSGTYPE, "--image-topic")
         pose_conns = [c for c in reader.connections if c.topic == ptopic]
         img_conns = [c for c in reader.connections if c.topic == itopic]
-        n = sum(c.msgcount for c in pose_conns)
-        t_ns = np.empty(n, dtype=np.int64)
-        pos = np.empty((n, 3), dtype=np.float64)
-        quat = np.empty((n, 4), dtype=np.float64)
+        t_list: list[int] = []
+        pos_list: list[tuple[float, float, float]] = []
+        quat_list: list[tuple[float, float, float, float]] = []
         first_frame = None
         last_img: tuple[int, Any, bytes] | None = None
         n_img = 0
@@ -160,8 +159,6 @@ def convert_rosbag(
                     last_img = (n_img, conn, raw)
                     n_img += 1
                     continue
-                if i >= n:
-                    raise ConversionError(path, f"{where} has more messages than its index says ({n})", "Reindex the bag")
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as e:
@@ -172,17 +169,17 @@ def convert_rosbag(
                         raise ConversionError(
                             path, f"{where} message {i} has header.stamp 0 (unset)", "Pass --time receive to use the bag's receive times"
                         )
-                    t_ns[i] = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+                    t = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
                 else:
-                    t_ns[i] = int(recv_ns)
+                    t = int(recv_ns)
                 p, o = msg.pose.position, msg.pose.orientation
-                pos[i] = (p.x, p.y, p.z)
-                quat[i] = (o.x, o.y, o.z, o.w)
-                if not np.all(np.isfinite(pos[i])) or not np.all(np.isfinite(quat[i])):
+                xyz = (float(p.x), float(p.y), float(p.z))
+                q = (float(o.x), float(o.y), float(o.z), float(o.w))
+                if not all(math.isfinite(c) for c in xyz + q):
                     raise ConversionError(
-                        path, f"{where} message {i} has a non-finite pose field (position {tuple(pos[i])}, orientation {tuple(quat[i])})", "Drop or repair that message"
+                        path, f"{where} message {i} has a non-finite pose field (position {xyz}, orientation {q})", "Drop or repair that message"
                     )
-                norm = math.sqrt(float(quat[i] @ quat[i]))
+                norm = math.sqrt(sum(c * c for c in q))
                 if norm < 1e-12:
                     raise ConversionError(path, f"{where} message {i} field pose.orientation is a zero quaternion", "Record a unit quaternion (x, y, z, w)")
                 if abs(norm - 1.0) > quat_tol:
@@ -190,7 +187,6 @@ def convert_rosbag(
                         path, f"{where} message {i} field pose.orientation is not a unit quaternion (norm {norm:.6g}, tolerance {quat_tol})",
                         "Normalise orientations at the source, or raise --quat-tol if the data is only coarsely rounded",
                     )
-                quat[i] /= norm
                 frame = msg.header.frame_id
                 if first_frame is None:
                     first_frame = frame
@@ -199,14 +195,17 @@ def convert_rosbag(
                         path, f"{where} message {i} has header.frame_id {frame!r}, earlier messages {first_frame!r}",
                         "One calibration maps one frame; split the bag or transform the poses into one frame first",
                     )
-                if i > 0 and t_ns[i] <= t_ns[i - 1]:
+                if t_list and t <= t_list[-1]:
                     field_name = "header.stamp" if time_source == "header" else "receive time"
                     raise ConversionError(
-                        path, f"{where} message {i} {field_name} does not increase ({t_ns[i - 1]} ns then {t_ns[i]} ns)",
+                        path, f"{where} message {i} {field_name} does not increase ({t_list[-1]} ns then {t} ns)",
                         "Pass --time receive to use the bag's receive times, or re-stamp the poses"
                         if time_source == "header"
                         else "Remove duplicate messages, or pass --time header to use the poses' own stamps",
                     )
+                t_list.append(t)
+                pos_list.append(xyz)
+                quat_list.append((q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm))
                 i += 1
         except ConversionError:
             raise
@@ -214,7 +213,9 @@ def convert_rosbag(
             raise ConversionError(path, f"reading {where} failed after message {i} ({type(e).__name__}: {e})", "The bag is truncated or corrupt; reindex or re-record it") from None
         if i == 0:
             raise ConversionError(path, f"{where} has no messages", "Record at least one pose")
-        t_ns, pos, quat = t_ns[:i], pos[:i], quat[:i]
+        t_ns = np.asarray(t_list, dtype=np.int64)
+        pos = np.asarray(pos_list, dtype=np.float64)
+        quat = np.asarray(quat_list, dtype=np.float64)
         notes = ["positions converted from m (ROS REP 103) to mm"]
         scan_png = None
         scan_info: dict[str, Any] | None = None
