@@ -46,7 +46,8 @@ def resample_path(
     Returns:
         (positions (n, 3) mm, quaternions (n, 4) xyzw or None when ``path`` carries no
         orientation). Endpoints are kept; a path of zero length gives ``n`` copies of its
-        first point (orientations then follow the frames evenly, by index).
+        first point (orientations then follow the frames evenly in time; in frame index
+        for an array).
     """
     n = check_n_points(n)
     pos, quat = as_path(name, path)

@@ -5,7 +5,7 @@ Every function takes one prediction and one reference, each a
 an (N, 7) array of positions then unit quaternions xyzw (N >= 2), and applies the
 preprocessing of :func:`callibench.metrics.alignment.prepare_paths`: equal arc-length
 resampling of the whole path to ``n`` points, then xy-centre alignment. RMSE, Fréchet
-and orientation MAE add a rigid (Kabsch, 3-D, no scale) alignment of the prediction
+and orientation MAE add a rigid (Kabsch, 3-D by default, no scale) alignment of the prediction
 onto the reference.
 
 For a method whose output has no orientation (a Centerline turned into a vertical-brush
