@@ -270,3 +270,17 @@ def test_converted_log_validates_against_foxglove_schemas(tmp_path) -> None:
         pytest.skip("validate-mcap could not install its npm packages (offline)")
     assert p.returncode == 0, p.stdout + p.stderr
     assert '"/brush/pose":40' in p.stdout and '"/ink/scan":1' in p.stdout
+
+
+def test_cli_several_bags_reports_each_failure(tmp_path, capsys) -> None:
+    stamps, pos_m, quat = poses(10)
+    good = write_bag(tmp_path / "good", "mcap", stamps=stamps, pos_m=pos_m, quat=quat)
+    stamps[3] = stamps[2]
+    bad = write_bag(tmp_path / "bad", "ros1", stamps=stamps, pos_m=pos_m, quat=quat)
+    out = tmp_path / "logs"
+    assert main(["convert", "rosbag", str(bad), str(good), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.bag: topic /brush/pose message 3 header.stamp does not increase" in err and "1 of 2 inputs failed" in err
+    assert sorted(p.name for p in out.iterdir()) == ["good.mcap"]
+    with pytest.raises(ConversionError, match=r"topic '/brush/pose' carries geometry_msgs/msg/PoseStamped, not sensor_msgs/msg/CompressedImage"):
+        convert_rosbag(good, tmp_path / "x.mcap", image_topic="/brush/pose")
