@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         row("orientation_mae", size, lambda: METRICS["orientation_mae"](pred_t, ref_t, n=n),
             "scipy Rotation magnitude (no preprocessing)",
             lambda: (Rotation.from_quat(pp.pred_quat).inv() * Rotation.from_quat(pp.ref_quat)).magnitude().mean())
-        row("prepare_paths", size, lambda: prepare_paths(pred_t, ref_t, n=n),
+        row("prepare_paths+quat", size, lambda: prepare_paths(pred_t, ref_t, n=n),
             "scipy align_vectors (no preprocessing)",
             lambda: Rotation.align_vectors(pp.ref - pp.ref.mean(0), pp.pred - pp.pred.mean(0)))
 
