@@ -20,6 +20,7 @@ from . import __version__
 COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
     "callibench.data.convert_commands",
+    "callibench.sim.commands",
 ]
 
 

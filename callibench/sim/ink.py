@@ -4,21 +4,46 @@ coverage, eq. (5) with the gate g_t = c_t in {0, 1}:
 
     I(pi) = 1 - prod_t (1 - a_t(pi)).
 
-Coverage is computed exactly enough and deterministically: the polygon is filled by
-``cv2.fillPoly`` on a ``supersample`` x finer grid of the pixels it touches, with
-sub-cell fixed-point vertices, and averaged back to canvas pixels.
+Coverage is the share of a ``supersample`` x ``supersample`` grid of sample points in each
+pixel that fall inside the polygon (even-odd rule), found by a vectorised scanline fill
+over the polygon's bounding box. Testing sample centres keeps the area unbiased
+(``cv2.fillPoly`` also fills every cell its edges cross, about half a cell too much all
+round); a scanline costs rows x edges instead of the cells x edges of a point-in-polygon
+test. Deterministic.
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from ..canvas import Canvas
 
 __all__ = ["InkAccumulator", "polygon_coverage"]
 
-_SHIFT = 8  # fixed-point fractional bits of cv2.fillPoly vertices
+
+def _scanline_fill(pts: np.ndarray, H: int, W: int) -> np.ndarray:
+    """Cells (H, W) whose centres (i + 0.5, j + 0.5) lie inside the closed polygon ``pts``
+    (M, 2) given as continuous (u, v) cell coordinates; float32 0/1, even-odd rule."""
+    x0, y0 = pts[:, 0], pts[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    yc = np.arange(H, dtype=np.float64)[:, None] + 0.5  # (H, 1) row centres
+    # Half-open rule [min, max) so a vertex on a row counts once.
+    crosses = (np.minimum(y0, y1) <= yc) & (yc < np.maximum(y0, y1))  # (H, M)
+    dy = np.where(y1 != y0, y1 - y0, 1.0)
+    xc = np.where(crosses, x0 + (yc - y0) * ((x1 - x0) / dy), np.inf)
+    xc.sort(axis=1)
+    n_max = int(crosses.sum(axis=1).max()) if H else 0
+    out = np.zeros((H, W + 1), dtype=np.int32)
+    if n_max >= 2:
+        xa, xb = xc[:, 0 : n_max - 1 : 2], xc[:, 1:n_max:2]  # (H, n_max // 2) spans
+        ok = np.isfinite(xb)
+        # Cell i is inside when xa <= i + 0.5 < xb.
+        start = np.clip(np.ceil(xa - 0.5), 0, W).astype(np.int64)
+        stop = np.clip(np.ceil(xb - 0.5), 0, W).astype(np.int64)
+        rows = np.broadcast_to(np.arange(H)[:, None], xa.shape)
+        np.add.at(out, (rows[ok], start[ok]), 1)
+        np.add.at(out, (rows[ok], stop[ok]), -1)
+    return np.cumsum(out[:, :W], axis=1).astype(np.float32)
 
 
 def polygon_coverage(poly_mm: np.ndarray, canvas: Canvas, supersample: int = 4) -> tuple[int, int, np.ndarray] | None:
@@ -39,12 +64,8 @@ def polygon_coverage(poly_mm: np.ndarray, canvas: Canvas, supersample: int = 4) 
         return None
     S = int(supersample)
     h, w = r1 - r0, c1 - c0
-    fine = np.zeros((h * S, w * S), dtype=np.uint8)
-    # cv2 puts integer vertex p at the centre of fine cell p, i.e. at continuous p + 0.5.
-    pts = (uv - np.array([c0, r0], dtype=np.float64)) * S - 0.5
-    fixed = np.round(pts * (1 << _SHIFT)).astype(np.int32).reshape(-1, 1, 2)
-    cv2.fillPoly(fine, [fixed], 255, lineType=cv2.LINE_8, shift=_SHIFT)
-    alpha = fine.reshape(h, S, w, S).mean(axis=(1, 3), dtype=np.float32) / np.float32(255.0)
+    fine = _scanline_fill((uv - np.array([c0, r0], dtype=np.float64)) * S, h * S, w * S)
+    alpha = fine.reshape(h, S, w, S).mean(axis=(1, 3), dtype=np.float32)
     return r0, c0, alpha
 
 
