@@ -19,6 +19,7 @@ from . import __version__
 
 COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
+    "callibench.data.font_commands",
     "callibench.data.convert_commands",
     "callibench.sim.commands",
 ]

@@ -160,12 +160,28 @@ def fill_contours_px(contours: list[np.ndarray], shape: tuple[int, int], ss: int
         if area2 == 0.0:
             continue
         # Continuous coordinate U lands on sample index U*ss - 0.5 (cv2 samples at integer centres).
-        pts = np.round((c * ss - 0.5) * (1 << shift)).astype(np.int32)
-        one = np.zeros_like(acc, dtype=np.uint8)
+        q = c * ss - 0.5
+        # Fill only inside the contour's bounding box of samples: most strokes cover a small
+        # part of the cell, and a full-size buffer per contour dominated the cost.
+        x0 = int(np.clip(np.floor(q[:, 0].min()) - 1, 0, acc.shape[1]))
+        y0 = int(np.clip(np.floor(q[:, 1].min()) - 1, 0, acc.shape[0]))
+        x1 = int(np.clip(np.ceil(q[:, 0].max()) + 2, 0, acc.shape[1]))
+        y1 = int(np.clip(np.ceil(q[:, 1].max()) + 2, 0, acc.shape[0]))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        pts = np.round((q - [x0, y0]) * (1 << shift)).astype(np.int32)
+        one = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
         cv2.fillPoly(one, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=shift)
-        acc += np.int16(1 if area2 > 0 else -1) * one.astype(np.int16)
+        sub = acc[y0:y1, x0:x1]
+        if area2 > 0:
+            sub += one
+        else:
+            sub -= one
     ink = (acc != 0).astype(np.float32)
-    return ink.reshape(H, ss, W, ss).mean(axis=(1, 3)).astype(np.float32)
+    if ss == 1:
+        return ink
+    # INTER_AREA with an integer factor is the exact box average of each pixel's samples.
+    return cv2.resize(ink, (W, H), interpolation=cv2.INTER_AREA)
 
 
 def fill_contours_mm(contours_mm: list[np.ndarray], canvas: Canvas, ss: int = 4) -> np.ndarray:

@@ -136,10 +136,20 @@ def _stroke_mask_and_width(
     H, W = canvas.shape
     contours_px = [canvas.mm_to_px(c) for c in contours_mm]
     fine = fill_contours_px([c * _SS for c in contours_px], (H * _SS, W * _SS), ss=1)
-    mask = fine.reshape(H, _SS, W, _SS).mean(axis=(1, 3)).astype(np.float32)
+    mask = cv2.resize(fine, (W, H), interpolation=cv2.INTER_AREA)  # exact box average of the samples
     binary = (fine > 0.5).astype(np.uint8)
-    dist = cv2.distanceTransform(binary, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # fine samples
-    d = _sample_bilinear(dist, canvas.mm_to_px(median_mm) * _SS)
+    uv = canvas.mm_to_px(median_mm) * _SS
+    rows, cols = np.flatnonzero(binary.any(axis=1)), np.flatnonzero(binary.any(axis=0))
+    if len(rows) == 0:
+        return mask, np.zeros(len(median_mm))
+    # The transform runs on the stroke's bounding box plus a paper margin (same distances,
+    # a fraction of the cost of the whole supersampled cell).
+    r0, c0 = max(rows[0] - 2, 0), max(cols[0] - 2, 0)
+    crop = np.pad(binary[r0 : rows[-1] + 3, c0 : cols[-1] + 3], 1)
+    dist = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # fine samples
+    d = _sample_bilinear(dist, uv - np.array([c0 - 1, r0 - 1]))
+    outside = (uv[:, 0] < c0) | (uv[:, 1] < r0) | (uv[:, 0] > cols[-1] + 3) | (uv[:, 1] > rows[-1] + 3)
+    d[outside] = 0.0
     width_mm = 2.0 * d / _SS * canvas.mm_per_px
     return mask, width_mm
 
