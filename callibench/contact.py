@@ -56,11 +56,16 @@ STATE_DIM = 4 + F_DIM
 _BINS = np.concatenate([np.arange(1, N_FREQ + 1), -np.arange(1, N_FREQ + 1)]) % N_POINTS
 
 
+def _next(a: np.ndarray) -> np.ndarray:
+    """a[(i + 1) % M] along axis -2 of (..., M, 2) (np.roll without its generic overhead)."""
+    return np.concatenate([a[..., 1:, :], a[..., :1, :]], axis=-2)
+
+
 def signed_area(points: np.ndarray) -> np.ndarray:
     """Shoelace signed area (...,) in mm^2 of closed polygons (..., M, 2); > 0 when counter-clockwise."""
     p = np.asarray(points, dtype=np.float64)
-    x, y = p[..., 0], p[..., 1]
-    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+    q = _next(p)
+    return 0.5 * np.sum(p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1], axis=-1)
 
 
 def resample_closed(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
@@ -89,7 +94,7 @@ def _ray_start_index(p: np.ndarray, centre: np.ndarray) -> tuple[int, float]:
     (edge index i, fraction f along edge i -> i+1). Falls back to the vertex of smallest
     |polar angle| when no edge crosses the ray (centre outside a strongly concave shape)."""
     d = p - centre
-    q = np.roll(d, -1, axis=0)
+    q = _next(d)
     # Edges that cross the +x half-line y = 0, x > 0.
     crosses = (d[:, 1] < 0) & (q[:, 1] >= 0) | (d[:, 1] >= 0) & (q[:, 1] < 0)
     dy = q[:, 1] - d[:, 1]
@@ -121,7 +126,7 @@ def canonicalize_contour(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
     if signed_area(p) < 0:
         p = p[::-1]
     # Perimeter centroid: the limit of the mean of equal-arc-length samples.
-    q = np.roll(p, -1, axis=0)
+    q = _next(p)
     seg = np.linalg.norm(q - p, axis=-1)
     total = seg.sum()
     centre = ((p + q) * 0.5 * seg[:, None]).sum(axis=0) / total if total > 0 else p.mean(axis=0)
@@ -131,7 +136,9 @@ def canonicalize_contour(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
     out = resample_closed(rolled, n)
     d = out - out.mean(axis=0)
     if np.any(np.abs(d) > 0):
-        out = np.roll(out, -int(np.argmin(np.abs(np.arctan2(d[:, 1], d[:, 0])))), axis=0)
+        k = int(np.argmin(np.abs(np.arctan2(d[:, 1], d[:, 0]))))
+        if k:
+            out = np.concatenate([out[k:], out[:k]], axis=0)
     return out
 
 

@@ -33,16 +33,17 @@ def _scanline_fill(pts: np.ndarray, H: int, W: int) -> np.ndarray:
     xc = np.where(crosses, x0 + (yc - y0) * ((x1 - x0) / dy), np.inf)
     xc.sort(axis=1)
     n_max = int(crosses.sum(axis=1).max()) if H else 0
-    out = np.zeros((H, W + 1), dtype=np.int32)
-    if n_max >= 2:
-        xa, xb = xc[:, 0 : n_max - 1 : 2], xc[:, 1:n_max:2]  # (H, n_max // 2) spans
-        ok = np.isfinite(xb)
-        # Cell i is inside when xa <= i + 0.5 < xb.
-        start = np.clip(np.ceil(xa - 0.5), 0, W).astype(np.int64)
-        stop = np.clip(np.ceil(xb - 0.5), 0, W).astype(np.int64)
-        rows = np.broadcast_to(np.arange(H)[:, None], xa.shape)
-        np.add.at(out, (rows[ok], start[ok]), 1)
-        np.add.at(out, (rows[ok], stop[ok]), -1)
+    if n_max < 2:
+        return np.zeros((H, W), dtype=np.float32)
+    xa, xb = xc[:, 0 : n_max - 1 : 2], xc[:, 1:n_max:2]  # (H, n_max // 2) spans
+    ok = np.isfinite(xb)
+    # Cell i is inside when xa <= i + 0.5 < xb: +1 at the first cell, -1 after the last.
+    start = np.clip(np.ceil(xa[ok] - 0.5), 0, W).astype(np.int64)
+    stop = np.clip(np.ceil(xb[ok] - 0.5), 0, W).astype(np.int64)
+    base = np.nonzero(ok)[0] * (W + 1)
+    n = H * (W + 1)
+    marks = np.bincount(base + start, minlength=n) - np.bincount(base + stop, minlength=n)
+    out = marks.reshape(H, W + 1)
     return np.cumsum(out[:, :W], axis=1).astype(np.float32)
 
 

@@ -50,7 +50,7 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     occ = cv2.dilate(occ, _disc(r_splat))
     if r_close > 0:
         occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, _disc(r_close))
-    found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pieces = [c.reshape(-1, 2) for c in found if len(c) >= 1]
     areas = np.array([cv2.contourArea(c.reshape(-1, 1, 2)) for c in pieces])
     best = int(np.argmax(areas))

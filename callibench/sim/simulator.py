@@ -21,6 +21,7 @@ column n * N_p + k.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -72,6 +73,7 @@ class SimResult:
     params: BrushParams
     canvas: Canvas
     seed: int
+    #: wall-clock seconds of the particle loop (a batch's share), the cross-sections and the ink
     timings: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -184,6 +186,7 @@ def _run_particles(
     chi = np.zeros((B, T), dtype=np.float64)
     contact_xy: list[list[np.ndarray]] = [[] for _ in range(B)]
     final = np.empty((B, 3, M), dtype=f32)
+    was = np.zeros((B, Nh, P), dtype=bool)  # contact in the previous frame
     damping = f32(prm.damping)
     keep = f32(1.0 - prm.friction)
 
@@ -267,22 +270,35 @@ def _run_particles(
         # Unilateral paper constraint for every particle (Pi_cf's projection onto z >= 0).
         np.maximum(x[:, 2], 0.0, out=x[:, 2])
 
-        # Friction: particles in contact now and in the previous frame keep only
-        # (1 - friction) of their tangential displacement.
-        if t > 0:
-            both = (x[:, 2] <= eps) & (x_prev[:, 2] <= eps)
-            if np.any(both):
-                for c in (0, 1):
-                    xc, pc = x[:, c], x_prev[:, c]
-                    xc[both] = pc[both] + keep * (xc[both] - pc[both])
-
-        now = x[:, 2] <= eps
-        chi[:, t] = np.count_nonzero(now, axis=-1) / M
-        for b in range(B):
-            if chi[b, t] > 0:
-                sel = now[b]
-                contact_xy[b].append(np.stack([x[b, 0, sel], x[b, 1, sel]], axis=-1))
-            else:
+        # Contact bookkeeping only over the particle levels that reach the paper (usually
+        # the few nearest the tip), found from each level's lowest particle.
+        z4 = x4[:, 2]  # (B, Nh, P)
+        levels = np.flatnonzero(z4.min(axis=(0, 1)) <= eps)
+        if levels.size:
+            kc = int(levels[0])
+            now = z4[:, :, kc:] <= eps  # (B, Nh, P - kc)
+            # Friction: particles in contact now and in the previous frame keep only
+            # (1 - friction) of their tangential displacement.
+            if t > 0:
+                both = now & was[:, :, kc:]
+                if both.any():
+                    xp4 = x_prev.reshape(B, 3, Nh, P)
+                    for c in (0, 1):
+                        xs, ps = x4[:, c, :, kc:], xp4[:, c, :, kc:]
+                        np.copyto(xs, ps + keep * (xs - ps), where=both)
+            was[...] = False
+            was[:, :, kc:] = now
+            counts = np.count_nonzero(now, axis=(1, 2))
+            chi[:, t] = counts / M
+            for b in range(B):
+                if counts[b]:
+                    nb = now[b]
+                    contact_xy[b].append(np.stack([x4[b, 0, :, kc:][nb], x4[b, 1, :, kc:][nb]], axis=-1))
+                else:
+                    contact_xy[b].append(np.zeros((0, 2), dtype=f32))
+        else:
+            was[...] = False
+            for b in range(B):
                 contact_xy[b].append(np.zeros((0, 2), dtype=f32))
         if rec is not None:
             rec[:, t] = x
@@ -333,7 +349,9 @@ def simulate_batch(
     R = np.stack([pad(p[1]) for p in prepared])
     vhat = np.stack([pad(p[3]) for p in prepared])
     last = np.array([len(tr) - 1 for tr in trajs])
+    t0 = time.perf_counter()
     chi, contact_xy, final, rec = _run_particles(geo, pos, R, vhat, last, record_particles)
+    t_particles = time.perf_counter() - t0
 
     results = []
     Nh, P = int(params.n_bristles), int(params.n_particles)
@@ -343,10 +361,15 @@ def simulate_batch(
         has = n_contact >= params.min_contact_particles
         contours = np.full((Tb, N_POINTS, 2), np.nan)
         acc = InkAccumulator(canvas)
+        t_sec = t_ink = 0.0
         for t in np.flatnonzero(has):
+            t0 = time.perf_counter()
             contours[t] = footprint_contour(contact_xy[b][t], params)
+            t1 = time.perf_counter()
             if ink:
                 acc.add(contours[t])
+            t_sec += t1 - t0
+            t_ink += time.perf_counter() - t1
         states = ContactStates.empty(Tb)
         if np.any(has):
             mu, sigma, F = encode_canonical(contours[has])
@@ -368,6 +391,7 @@ def simulate_batch(
                 params=params,
                 canvas=canvas,
                 seed=int(seed),
+                timings={"particles_s": t_particles / len(trajs), "sections_s": t_sec, "ink_s": t_ink},
             )
         )
     return results
