@@ -13,6 +13,7 @@ fitted by the one rule of :mod:`.fit`.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -47,6 +48,9 @@ BLANK_MAX_INK = 4.0
 
 @lru_cache(maxsize=512)
 def _open_font(path: str) -> TTFont:
+    # gkai00mp.ttf's glyf table is 4 bytes longer than its loca says; fontTools reads it
+    # correctly but logs a warning per open, which would only be noise here.
+    logging.getLogger("fontTools.ttLib.tables._g_l_y_f").setLevel(logging.ERROR)
     # Font numbers matter only for collections; the first face is the regular one.
     return TTFont(path, fontNumber=0, lazy=True) if path.lower().endswith(".ttc") else TTFont(path, lazy=True)
 
