@@ -21,6 +21,7 @@ COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
     "callibench.data.font_commands",
     "callibench.data.convert_commands",
+    "callibench.eval_commands",
     "callibench.sim.commands",
 ]
 

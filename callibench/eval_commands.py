@@ -1,0 +1,116 @@
+"""CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench methods``.
+
+Top-level imports are kept light; the commands import the harness when they run.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register"]
+
+DEFAULT_RUNS = "runs"
+DEFAULT_RESULTS = "leaderboard/results"
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from .cli import CliError
+    from .evaluate import PredictionDirMethod, evaluate, load_split, parse_shard, result_filename, summarize_rows
+    from .methods import get_method
+    from .protocols import get_protocol
+
+    if (args.method is None) == (args.predictions is None):
+        raise CliError("give exactly one of --method NAME or --predictions DIR")
+    method = get_method(args.method) if args.method else PredictionDirMethod(args.predictions)
+    protocol = get_protocol(args.protocol, calibration=args.calibration)
+    if not protocol.accepts(method.output):
+        raise ValueError(f"method {method.name!r} outputs 6-DoF trajectories; it is scored under --protocol s only")
+    shard = parse_shard(args.shard)
+    source = load_split(args.split, args.data)
+    cal = getattr(protocol, "calibration", None) if method.output == "centerline" else None
+    out = Path(args.out)
+    if out.suffix != ".jsonl":
+        out = out / result_filename(method.name, source.dataset, source.split, protocol, cal, shard)
+    rows = evaluate(method, source, protocol, out, seed=args.seed, limit=args.limit, shard=shard,
+                    device=args.device, progress=not args.quiet)
+    print(f"{method.name} /{protocol.name} on {source.dataset} {source.split}"
+          f"{' (synthetic)' if source.synthetic else ''}: {out}")
+    print(summarize_rows(rows))
+    return 0
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from .leaderboard import load_result_rows, plot_bars, render_tables, summarize
+
+    paths = [Path(p) for p in args.results] or sorted(Path(DEFAULT_RESULTS).glob("*.jsonl"))
+    if not paths:
+        from .cli import CliError
+
+        raise CliError(f"no result files given and none under {DEFAULT_RESULTS}/")
+    files = []
+    for p in paths:
+        files += sorted(p.glob("*.jsonl")) if p.is_dir() else [p]
+    rows = load_result_rows(files)
+    summary = summarize(rows, n_boot=args.n_boot, seed=args.seed)
+    text = render_tables(summary, args.format)
+    if args.out:
+        from .atomic import atomic_write_text
+
+        atomic_write_text(args.out, text)
+    else:
+        print(text, end="")
+    if args.plot:
+        plot_bars(summary, args.metric, args.plot)
+    return 0
+
+
+def _methods(args: argparse.Namespace) -> int:
+    from .methods import available_methods, get_method
+
+    for name, e in available_methods().items():
+        try:
+            m = get_method(name)
+            desc = f"{m.output:10s} v{m.version}{'  reference' if getattr(m, 'uses_reference', False) else ''}"
+        except Exception as ex:  # list a broken third-party method rather than hide it
+            desc = f"(cannot load: {type(ex).__name__}: {ex})"
+        print(f"{name:16s} {desc:28s} {e.source}  {e.target}")
+    return 0
+
+
+def register(groups: dict[str, Any]) -> None:
+    """Add ``evaluate``, ``leaderboard`` and ``methods`` to the top-level subcommands."""
+    root = groups["root"]
+    p = root.add_parser("evaluate", help="run a method on a split under a protocol -> JSONL result rows",
+                        description="Run a method on a split under protocol /m or /s; one result row per sample is "
+                        "appended to a JSONL file (a rerun resumes). Units: mm, s.")
+    p.add_argument("--method", help="registered method name (see `callibench methods`)")
+    p.add_argument("--predictions", metavar="DIR", help="score predictions made elsewhere: DIR/<sample id>.npz")
+    p.add_argument("--split", required=True, help="train|val|test|collected, regular|running|cursive|clerical, "
+                   "or a folder of PNG/JPEG images")
+    p.add_argument("--protocol", default="s", help="m (draw centerlines) or s (particle simulator; default)")
+    p.add_argument("--calibration", default=None, help="width -> depth calibration of /s (default: sim)")
+    p.add_argument("--data", default=None, help="dataset root (default: the built-in data) or font data dir")
+    p.add_argument("--out", default=DEFAULT_RUNS, help="results .jsonl file, or a folder for an automatically "
+                   f"named one (default: {DEFAULT_RUNS}/)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N samples of the split")
+    p.add_argument("--shard", default="0/1", help="i/n: evaluate every n-th sample starting at i")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed of /s renders")
+    p.add_argument("--device", default="cpu", help="passed to the method's setup()")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_evaluate)
+
+    p = root.add_parser("leaderboard", help="result rows -> tables with bootstrap 95%% intervals",
+                        description="Build leaderboard tables from stored result rows (never reruns methods).")
+    p.add_argument("results", nargs="*", help=f"JSONL files or folders (default: {DEFAULT_RESULTS}/)")
+    p.add_argument("--format", choices=("md", "tex", "html", "csv"), default="md")
+    p.add_argument("--out", default=None, help="output file (default: stdout)")
+    p.add_argument("--plot", default=None, help="also write a bar plot with CIs (PNG/PDF/SVG)")
+    p.add_argument("--metric", default="cldice", help="metric of the bar plot (default: cldice)")
+    p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=_leaderboard)
+
+    p = root.add_parser("methods", help="list registered methods", description="List built-in and entry-point methods.")
+    p.set_defaults(func=_methods)

@@ -1,0 +1,430 @@
+"""The two rendering protocols that turn a prediction into an ink image (paper Sec. IV).
+
+``/m`` (:class:`ProtocolM`) draws a :class:`Centerline` with its widths on the Canvas:
+every stroke is a chain of tapered capsules (discs swept along each segment, radius
+interpolated between its ends), anti-aliased with a one-pixel ramp at the edge; strokes
+combine by maximum, so coverage saturates at 1 where they overlap. Only centerline
+methods can be scored under /m.
+
+``/s`` (:class:`ProtocolS`) renders through the particle brush simulator
+(:mod:`callibench.sim`), the same physics for every method:
+
+* a :class:`Trajectory` is resampled in time to ``rate_hz`` (240 Hz), with extra substeps
+  in any frame where the tip would move more than ``max_step_mm`` (0.3 mm);
+* a :class:`Centerline` first becomes a vertical-brush Trajectory (identity orientation):
+  the tip descends from ``lift_mm`` (10 mm) above each stroke's start, follows the stroke
+  with its widths turned into press depths by a width -> depth calibration, rises back to
+  ``lift_mm`` at the end and moves through the air to the next stroke; the whole path is
+  travelled at ``speed_mm_s`` (40 mm/s) and sampled at ``rate_hz`` (so 0.17 mm a frame).
+
+The calibration (:class:`WidthDepthCalibration`) follows CalliRewrite's procedure on our
+simulator: a vertical brush writes a straight stroke at each of a range of press depths,
+the width of the ink band is measured, and the table is inverted by interpolation. The
+default table ``callibench/assets/calibration_sim.json`` is made by
+``scripts/calibrate_width_depth.py`` for the default :class:`~callibench.sim.BrushParams`
+and records that brush's hash; for any other brush it is fitted on the fly.
+
+Protocol settings are frozen dataclasses with a ``version``; every result row records
+``to_dict()`` and ``settings_hash()`` so rows made under different settings never mix.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import warnings
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+
+from .canvas import DEFAULT_CANVAS, Canvas
+from .trajectory import Centerline, Trajectory, arc_length
+
+__all__ = [
+    "ProtocolM",
+    "ProtocolS",
+    "Protocol",
+    "PROTOCOLS",
+    "CALIBRATIONS",
+    "get_protocol",
+    "brush_hash",
+    "WidthDepthCalibration",
+    "fit_calibration",
+    "load_calibration",
+    "calibration_path",
+    "render_centerline",
+    "centerline_to_trajectory",
+    "resample_for_simulation",
+    "simulate_ink",
+    "render",
+]
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+CALIBRATIONS: tuple[str, ...] = ("sim",)  # names with a table callibench/assets/calibration_<name>.json
+CALIBRATION_FORMAT = 1
+VERTICAL = np.array([0.0, 0.0, 0.0, 1.0])  # identity quaternion xyzw: the brush stands upright
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def brush_hash(params: Any) -> str:
+    """16-hex-digit hash of a BrushParams (its ``to_dict()``), recorded with calibrations and rows."""
+    return _hash(params.to_dict())
+
+
+def _default_brush() -> Any:
+    from .sim import BrushParams
+
+    return BrushParams()
+
+
+@dataclass(frozen=True)
+class ProtocolM:
+    """Settings of ``/m`` (direct centerline drawing).
+
+    Attributes:
+        edge_px: width of the anti-aliasing ramp at a stroke's edge, px. Coverage of a pixel
+            centre at distance d from the centerline where the local radius is r is
+            clip((r - d) / edge_px + 0.5, 0, 1), so a band's summed coverage equals its width.
+    """
+
+    name: str = field(default="m", init=False)
+    version: str = field(default="1", init=False)
+    edge_px: float = 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings, including name and version."""
+        return asdict(self)
+
+    def settings_hash(self) -> str:
+        return _hash(self.to_dict())
+
+    def accepts(self, output: str) -> bool:
+        """Whether a method of this output kind can be scored under this protocol."""
+        return output == "centerline"
+
+
+@dataclass(frozen=True)
+class ProtocolS:
+    """Settings of ``/s`` (particle-simulator rendering).
+
+    Attributes:
+        rate_hz: simulation frame rate every trajectory is resampled to, Hz.
+        max_step_mm: largest tip displacement within one frame; longer moves get substeps, mm.
+        speed_mm_s: writing speed of a Centerline converted to a trajectory, mm/s (pen-down
+            and air moves alike).
+        lift_mm: tip height between strokes of a converted Centerline, mm.
+        calibration: width -> depth table used for Centerlines (see :data:`CALIBRATIONS`).
+        brush: the simulator's BrushParams (default brush when None).
+    """
+
+    name: str = field(default="s", init=False)
+    version: str = field(default="1", init=False)
+    rate_hz: float = 240.0
+    max_step_mm: float = 0.3
+    speed_mm_s: float = 40.0
+    lift_mm: float = 10.0
+    calibration: str = "sim"
+    brush: Any = None
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and self.max_step_mm > 0 and self.speed_mm_s > 0 and self.lift_mm > 0):
+            raise ValueError("ProtocolS: rate_hz, max_step_mm, speed_mm_s and lift_mm must be > 0")
+        if self.calibration not in CALIBRATIONS:
+            close = difflib.get_close_matches(self.calibration, CALIBRATIONS, n=2, cutoff=0.4)
+            hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+            raise ValueError(f"unknown calibration {self.calibration!r}{hint} (have: {', '.join(CALIBRATIONS)})")
+        if self.brush is None:
+            object.__setattr__(self, "brush", _default_brush())
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings: name, version, rates, calibration and the brush's hash."""
+        d = {k: getattr(self, k) for k in ("name", "version", "rate_hz", "max_step_mm", "speed_mm_s", "lift_mm", "calibration")}
+        d["brush_hash"] = brush_hash(self.brush)
+        return d
+
+    def settings_hash(self) -> str:
+        return _hash(self.to_dict())
+
+    def accepts(self, output: str) -> bool:
+        """Both 6-DoF and centerline methods are scored under /s."""
+        return output in ("6dof", "centerline")
+
+
+Protocol = Union[ProtocolM, ProtocolS]
+PROTOCOLS: tuple[str, ...] = ("m", "s")
+
+
+def get_protocol(name: str, *, calibration: str | None = None, brush: Any = None) -> Protocol:
+    """The protocol called ``name`` ("m" or "s"; a leading "/" is accepted) with default settings.
+
+    ``calibration`` and ``brush`` apply to /s only. Raises ValueError with a suggestion for
+    an unknown name.
+    """
+    key = name.lstrip("/")
+    if key == "m":
+        if calibration is not None:
+            raise ValueError("--calibration applies to protocol /s only; /m draws widths directly")
+        return ProtocolM()
+    if key == "s":
+        return ProtocolS(calibration=calibration or "sim", brush=brush)
+    close = difflib.get_close_matches(key, PROTOCOLS, n=1, cutoff=0.0)
+    raise ValueError(f"unknown protocol {name!r}; did you mean {close[0]!r}? (have: m, s)")
+
+
+# --------------------------------------------------------------------------- /m
+
+
+def render_centerline(cl: Centerline, canvas: Canvas = DEFAULT_CANVAS, edge_px: float = 1.0) -> np.ndarray:
+    """Draw ``cl`` (strokes and full widths in mm) on ``canvas`` -> float32 (H, W) coverage.
+
+    Each segment is a capsule whose radius runs linearly from one end's half-width to the
+    other's; a one-point stroke is a disc. Coverage is the maximum over all capsules.
+    """
+    img = np.zeros(canvas.shape, dtype=np.float32)
+    H, W = canvas.shape
+    s = 1.0 / canvas.mm_per_px
+    for pts, widths in cl:
+        uv = canvas.mm_to_px(pts)
+        r = 0.5 * np.asarray(widths, dtype=np.float64) * s
+        if len(uv) == 1:
+            uv, r = np.vstack([uv, uv]), np.concatenate([r, r])
+        for k in range(len(uv) - 1):
+            a, b, ra, rb = uv[k], uv[k + 1], r[k], r[k + 1]
+            reach = max(ra, rb) + edge_px
+            u0 = max(int(np.floor(min(a[0], b[0]) - reach)), 0)
+            u1 = min(int(np.ceil(max(a[0], b[0]) + reach)), W)
+            v0 = max(int(np.floor(min(a[1], b[1]) - reach)), 0)
+            v1 = min(int(np.ceil(max(a[1], b[1]) + reach)), H)
+            if u0 >= u1 or v0 >= v1:
+                continue
+            pu, pv = np.meshgrid(np.arange(u0, u1) + 0.5, np.arange(v0, v1) + 0.5)
+            ab = b - a
+            L2 = float(ab @ ab)
+            t = np.zeros_like(pu) if L2 == 0 else np.clip(((pu - a[0]) * ab[0] + (pv - a[1]) * ab[1]) / L2, 0.0, 1.0)
+            d = np.hypot(pu - (a[0] + t * ab[0]), pv - (a[1] + t * ab[1]))
+            cov = np.clip((ra + t * (rb - ra) - d) / edge_px + 0.5, 0.0, 1.0).astype(np.float32)
+            np.maximum(img[v0:v1, u0:u1], cov, out=img[v0:v1, u0:u1])
+    return img
+
+
+# --------------------------------------------------------------------------- calibration
+
+
+@dataclass(frozen=True)
+class WidthDepthCalibration:
+    """A width -> press depth table for a vertical brush.
+
+    Attributes:
+        name: calibration name ("sim", ...).
+        depths_mm: (K,) press depths, increasing, mm (tip below the paper).
+        widths_mm: (K,) measured full ink widths at those depths, mm.
+        brush_hash: :func:`brush_hash` of the brush it was fitted on.
+        procedure: one line on how it was made.
+    """
+
+    name: str
+    depths_mm: tuple[float, ...]
+    widths_mm: tuple[float, ...]
+    brush_hash: str
+    procedure: str = ""
+
+    def depth_for_width(self, width_mm: np.ndarray) -> np.ndarray:
+        """Press depth (same shape) in mm for full widths in mm, by linear interpolation.
+
+        The table is made monotone first (running maximum of widths; later depths whose
+        width does not grow are dropped). Width 0 maps to depth 0 (the tip just touches);
+        widths beyond the table clamp to its deepest entry.
+        """
+        d = np.asarray(self.depths_mm, dtype=np.float64)
+        w = np.maximum.accumulate(np.asarray(self.widths_mm, dtype=np.float64))
+        keep = np.concatenate([[True], np.diff(w) > 1e-9])
+        d, w = np.concatenate([[0.0], d[keep]]), np.concatenate([[0.0], w[keep]])
+        return np.interp(np.asarray(width_mm, dtype=np.float64), w, d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": CALIBRATION_FORMAT, **asdict(self), "depths_mm": list(self.depths_mm), "widths_mm": list(self.widths_mm)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "WidthDepthCalibration":
+        if d.get("format") != CALIBRATION_FORMAT:
+            raise ValueError(f"calibration table format {d.get('format')!r}; expected {CALIBRATION_FORMAT}")
+        return cls(d["name"], tuple(map(float, d["depths_mm"])), tuple(map(float, d["widths_mm"])), d["brush_hash"], d.get("procedure", ""))
+
+
+DEFAULT_DEPTHS_MM: tuple[float, ...] = tuple(np.round(np.r_[np.arange(0.25, 4.0, 0.25), np.arange(4.0, 8.01, 0.5)], 2).tolist())
+CAL_STROKE_MM = 24.0  # length of each calibration stroke, mm
+# The simulator's ink is nearly binary per pixel, so widths are measured on a fine grid
+# (0.078 mm px) rather than the 0.31 mm px of the default canvas.
+CAL_CANVAS = Canvas(size_mm=40.0, px=512)
+
+
+def _sample_path(xyz: np.ndarray, step_mm: float, speed_mm_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points equally spaced by at most ``step_mm`` along a 3D polyline (N, 3) mm, all
+    corners kept, and their times (s) at constant ``speed_mm_s``."""
+    s = arc_length(xyz)
+    keep = np.concatenate([[True], np.diff(s) > 1e-9])
+    xyz, s = xyz[keep], s[keep]
+    if len(xyz) == 1:
+        xyz, s = np.vstack([xyz, xyz + [0.0, 0.0, 1e-6]]), np.array([0.0, 1e-6])
+    pieces = [np.array([0.0])]
+    for a, b in zip(s[:-1], s[1:]):  # keep every corner so a stroke's ends are hit exactly
+        n = max(1, int(np.ceil((b - a) / step_mm - 1e-9)))
+        pieces.append(np.linspace(a, b, n + 1)[1:])
+    target = np.concatenate(pieces)
+    out = np.column_stack([np.interp(target, s, xyz[:, d]) for d in range(3)])
+    return out, target / speed_mm_s
+
+
+def _stroke_path(xy: np.ndarray, z: np.ndarray, lift_mm: float) -> np.ndarray:
+    """One stroke with its descent and lift: (N + 2, 3) mm."""
+    return np.vstack([[xy[0, 0], xy[0, 1], lift_mm], np.column_stack([xy, z]), [xy[-1, 0], xy[-1, 1], lift_mm]])
+
+
+def fit_calibration(
+    brush: Any = None,
+    *,
+    depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM,
+    canvas: Canvas = CAL_CANVAS,
+    rate_hz: float = 240.0,
+    speed_mm_s: float = 40.0,
+    seed: int = 0,
+    name: str = "sim",
+) -> WidthDepthCalibration:
+    """Fit the width -> depth table on the particle simulator (CalliRewrite's procedure).
+
+    For each depth a vertical brush descends 2 mm onto the paper, writes a straight
+    horizontal stroke of 24 mm at that constant depth at ``speed_mm_s`` and lifts; the
+    width is the ink coverage summed down each image column (times mm per px), averaged
+    over the middle half of the stroke, where the footprint is steady. All depths are
+    simulated in one batch with one brush (``seed``).
+    """
+    from .sim import simulate_batch
+
+    brush = brush if brush is not None else _default_brush()
+    y, x0 = canvas.size_mm / 2.0, (canvas.size_mm - CAL_STROKE_MM) / 2.0
+    trajs = []
+    for d in depths_mm:
+        path = _stroke_path(np.array([[x0, y], [x0 + CAL_STROKE_MM, y]]), np.array([-d, -d]), 2.0)
+        pos, t = _sample_path(path, speed_mm_s / rate_hz, speed_mm_s)
+        trajs.append(Trajectory(t, pos, np.repeat(VERTICAL[None], len(t), 0)))
+    results = simulate_batch(trajs, brush, canvas, seed)
+    u = canvas.mm_to_px(np.array([[x0 + 0.25 * CAL_STROKE_MM, y], [x0 + 0.75 * CAL_STROKE_MM, y]]))[:, 0]
+    cols = slice(int(np.ceil(u[0])), int(np.floor(u[1])))
+    widths = tuple(float(r.ink[:, cols].sum(axis=0).mean() * canvas.mm_per_px) for r in results)
+    return WidthDepthCalibration(
+        name=name,
+        depths_mm=tuple(float(d) for d in depths_mm),
+        widths_mm=widths,
+        brush_hash=brush_hash(brush),
+        procedure=(
+            f"vertical brush, straight {CAL_STROKE_MM:g} mm stroke at constant depth, {speed_mm_s:g} mm/s, "
+            f"{rate_hz:g} Hz, seed {seed}; width = column-summed coverage over the middle half, canvas "
+            f"{canvas.size_mm:g} mm / {canvas.px} px"
+        ),
+    )
+
+
+def calibration_path(name: str) -> Path:
+    """Where the table of calibration ``name`` is stored (``callibench/assets/calibration_<name>.json``)."""
+    return ASSETS / f"calibration_{name}.json"
+
+
+@lru_cache(maxsize=8)
+def _fitted_on_the_fly(name: str, brush: Any) -> WidthDepthCalibration:
+    return fit_calibration(brush, name=name)
+
+
+def load_calibration(name: str = "sim", brush: Any = None) -> WidthDepthCalibration:
+    """The calibration ``name`` for ``brush`` (default brush when None).
+
+    The stored table is used when it was fitted on this brush (same :func:`brush_hash`);
+    for another brush the ``sim`` calibration is fitted on the fly (warned, cached for the
+    process), since a table of one brush would give another brush's widths wrong.
+    """
+    if name not in CALIBRATIONS:
+        raise ValueError(f"unknown calibration {name!r} (have: {', '.join(CALIBRATIONS)})")
+    brush = brush if brush is not None else _default_brush()
+    p = calibration_path(name)
+    if p.exists():
+        cal = WidthDepthCalibration.from_dict(json.loads(p.read_text(encoding="utf-8")))
+        if cal.brush_hash == brush_hash(brush):
+            return cal
+    warnings.warn(
+        f"calibration {name!r}: no stored table for brush {brush_hash(brush)} ({p}); fitting one on the fly "
+        "(run scripts/calibrate_width_depth.py to store it)",
+        stacklevel=2,
+    )
+    return _fitted_on_the_fly(name, brush)
+
+
+# --------------------------------------------------------------------------- /s
+
+
+def centerline_to_trajectory(
+    cl: Centerline, protocol: ProtocolS, calibration: WidthDepthCalibration | None = None
+) -> Trajectory:
+    """A vertical-brush Trajectory that writes ``cl`` (see the module docstring).
+
+    Frames are sampled ``speed_mm_s / rate_hz`` mm apart along the 3D tip path (descents,
+    strokes, lifts and air moves alike) and timed at ``speed_mm_s``; ``contact`` marks
+    frames below the paper. Raises ValueError for an empty Centerline.
+    """
+    if len(cl) == 0:
+        raise ValueError("cannot convert an empty Centerline (no strokes) into a trajectory")
+    cal = calibration if calibration is not None else load_calibration(protocol.calibration, protocol.brush)
+    parts = [_stroke_path(xy, -cal.depth_for_width(w), protocol.lift_mm) for xy, w in cl]
+    pos, t = _sample_path(np.vstack(parts), protocol.speed_mm_s / protocol.rate_hz, protocol.speed_mm_s)
+    return Trajectory(t, pos, np.repeat(VERTICAL[None], len(t), 0), pos[:, 2] < 0.0)
+
+
+def resample_for_simulation(traj: Trajectory, rate_hz: float = 240.0, max_step_mm: float = 0.3) -> Trajectory:
+    """Resample ``traj`` uniformly in time at ``rate_hz``, then split every frame interval in
+    which the tip moves more than ``max_step_mm`` into equal substeps (times interpolated)."""
+    if len(traj) < 2:
+        raise ValueError(f"a trajectory needs at least 2 frames to be simulated, got {len(traj)}")
+    grid = traj.resample_time(rate_hz)
+    step = np.linalg.norm(np.diff(grid.pos, axis=0), axis=-1)
+    n_sub = np.maximum(1, np.ceil(step / max_step_mm - 1e-9).astype(int))
+    if np.all(n_sub == 1):
+        return grid
+    t = [grid.t[:1]]
+    for a, b, n in zip(grid.t[:-1], grid.t[1:], n_sub):
+        t.append(np.linspace(a, b, n + 1)[1:])
+    return traj.at_times(np.concatenate(t))
+
+
+def simulate_ink(traj: Trajectory, brush: Any, canvas: Canvas, seed: int) -> np.ndarray:
+    """The one call into the particle simulator: ink coverage float32 (H, W) of ``traj``."""
+    from .sim import simulate
+
+    return simulate(traj, brush, canvas, seed=seed).ink
+
+
+def render(
+    prediction: Trajectory | Centerline,
+    protocol: Protocol,
+    canvas: Canvas = DEFAULT_CANVAS,
+    *,
+    seed: int = 0,
+    calibration: WidthDepthCalibration | None = None,
+) -> np.ndarray:
+    """Render a prediction under ``protocol`` -> float32 (H, W) coverage in [0, 1].
+
+    Raises ValueError when the protocol does not accept the prediction (a Trajectory under /m).
+    """
+    if isinstance(protocol, ProtocolM):
+        if not isinstance(prediction, Centerline):
+            raise ValueError("protocol /m draws centerlines; a 6-DoF trajectory is scored under /s only")
+        return render_centerline(prediction, canvas, protocol.edge_px)
+    if isinstance(prediction, Centerline):
+        traj = centerline_to_trajectory(prediction, protocol, calibration)
+    else:
+        traj = resample_for_simulation(prediction, protocol.rate_hz, protocol.max_step_mm)
+    return simulate_ink(traj, protocol.brush, canvas, seed)
