@@ -16,6 +16,7 @@ import sys
 from typing import Sequence
 
 from . import __version__
+from .errors import CliError
 
 COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
@@ -24,10 +25,6 @@ COMMAND_MODULES: list[str] = [
     "callibench.eval_commands",
     "callibench.sim.commands",
 ]
-
-
-class CliError(Exception):
-    """An error meant for the user: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
