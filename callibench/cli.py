@@ -24,6 +24,7 @@ COMMAND_MODULES: list[str] = [
     "callibench.data.convert_commands",
     "callibench.eval_commands",
     "callibench.sim.commands",
+    "callibench.forward.commands",
 ]
 
 

@@ -1,0 +1,95 @@
+"""``callibench train surrogate`` (Stage I), registered by cli.py.
+
+Top-level imports stay light: torch and the simulator load inside the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register", "cmd_train_surrogate"]
+
+
+def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    """Add ``train surrogate`` to the ``train`` group."""
+    p = groups["train"].add_parser(
+        "surrogate",
+        help="Stage I: simulate the train split with the particle brush, cache the contact states, train S_psi",
+        description="Stage I: drive the particle simulator with the train-split trajectories (resampled to the "
+        "surrogate's rate, plus seeded variants), cache the contact states under ROOT/cache/surrogate/, train the "
+        "neural contact surrogate with eq. (4), save model.safetensors + config.json (config, normalisation, data "
+        "hash, brush parameters) + train_log.jsonl, and report its ink fidelity on the collected split.",
+    )
+    p.add_argument("--data", type=Path, default=None,
+                   help="dataset root (default: the built-in synthetic demo root, written to OUT/demo-data)")
+    p.add_argument("--config", choices=["small", "paper"], default="small", help="model size (default small: CPU)")
+    p.add_argument("--out", type=Path, default=Path("runs/surrogate"), help="checkpoint folder (default runs/surrogate)")
+    p.add_argument("--epochs", type=int, default=150)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--augment", type=int, default=12, help="simulated variants per train trajectory besides itself")
+    p.add_argument("--rate", type=float, default=120.0, help="surrogate frame rate, Hz")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--eval-split", default="collected", help="split for the ink fidelity report ('' to skip)")
+    p.set_defaults(func=cmd_train_surrogate)
+
+
+def cmd_train_surrogate(args: argparse.Namespace) -> int:
+    """Run Stage I; returns 0."""
+    import dataclasses
+
+    import torch
+
+    from ..data.demo import write_demo_root
+    from .fidelity import fidelity_report
+    from .stage1 import TrainSettings, build_teacher_data, save_trained, train_surrogate
+    from .surrogate import CONFIGS
+
+    torch.set_num_threads(max(1, args.threads))
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    root = args.data
+    if root is None:
+        root = out / "demo-data"
+        if not (root / "splits.json").is_file():
+            write_demo_root(root)
+        print(f"no --data: using the synthetic demo root at {root}")
+    log_lines: list[str] = []
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+        log_lines.append(msg)
+
+    config = dataclasses.replace(CONFIGS[args.config], rate_hz=float(args.rate))
+    data = build_teacher_data(root, "train", rate_hz=config.rate_hz, n_aug=args.augment, seed=args.seed, log=log)
+    val = None
+    try:
+        from ..data.dataset import CalliTrajDataset
+
+        if len(CalliTrajDataset(root, "val")) > 0:
+            val = build_teacher_data(root, "val", rate_hz=config.rate_hz, n_aug=0, seed=args.seed, log=log)
+    except ValueError:
+        val = None
+    settings = TrainSettings(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
+    log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
+        f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")
+    model, rows = train_surrogate(data, config, settings, val=val, log=log)
+    extra = {"data_root": str(root), "command": "callibench train surrogate " + " ".join(sys.argv[3:])}
+    if args.eval_split:
+        rep = fidelity_report(model, str(root), args.eval_split, seed=args.seed)
+        summary = {k: rep[k] for k in ("split", "n", "mean") if k in rep}
+        summary.update({k: rep[k] for k in ("miou_drop", "cldice_drop") if k in rep})
+        log("fidelity " + json.dumps(summary, sort_keys=True))
+        extra["fidelity"] = summary
+        (out / "fidelity.json").write_text(json.dumps(rep, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    save_trained(out, model, data, settings, rows, extra)
+    with open(out / "train_log.jsonl", "w", encoding="utf-8") as f:
+        for r in rows:
+            f.write(json.dumps(r, sort_keys=True) + "\n")
+    (out / "train_log.txt").write_text("\n".join(log_lines) + "\n", encoding="utf-8")
+    print(f"saved checkpoint to {out}/ (model.safetensors, config.json, train_log.jsonl)")
+    return 0

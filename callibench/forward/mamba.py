@@ -1,0 +1,214 @@
+"""A Mamba block (selective state space model, Gu & Dao) in plain PyTorch, for CPU use.
+
+For an input sequence x (B, T, d_model) the block computes
+
+    (u, z) = in_proj(x)                      u, z: (B, T, d_inner), d_inner = expand * d_model
+    u = SiLU(causal depthwise conv1d(u))     kernel d_conv, left padding only
+    (dt, B_t, C_t) = x_proj(u)               input-dependent step, input and output matrices
+    Delta = softplus(dt_proj(dt))            (B, T, d_inner), one step per channel and frame
+    A = -exp(A_log)                          (d_inner, d_state), diagonal, negative real
+    h_t = exp(Delta_t A) * h_{t-1} + Delta_t B_t u_t          (zero-order-hold A, Euler B)
+    y_t = C_t . h_t + D * u_t
+    out = out_proj(y * SiLU(z))
+
+Everything is causal: y_t depends on x_1..x_t only. The scan runs in chunks of
+``chunk`` frames (:func:`selective_scan`): inside a chunk either a vectorised sequential
+recurrence (CPU default) or a log-depth (Hillis-Steele) scan that composes the affine maps
+h -> a h + b in parallel over time (only products of decays in (0, 1], so no overflow);
+the chunk's end state is carried into the next one. :func:`selective_scan_ref` is the
+plain sequential recurrence that the chunked scan is tested against.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as Fn
+from torch import nn
+from torch.utils.checkpoint import checkpoint
+
+__all__ = ["selective_scan", "selective_scan_ref", "Mamba", "ResidualMambaBlock"]
+
+
+def selective_scan_ref(
+    u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor, C: torch.Tensor, D: torch.Tensor
+) -> torch.Tensor:
+    """The selective scan as a sequential recurrence (reference).
+
+    Args:
+        u: (Bt, T, Dm) inputs. delta: (Bt, T, Dm) positive steps. A: (Dm, N) negative decay
+        rates. B, C: (Bt, T, N) input and output matrices. D: (Dm,) skip gain.
+
+    Returns:
+        (Bt, T, Dm) outputs y_t = C_t . h_t + D u_t with h_t = exp(delta_t A) h_{t-1} + delta_t B_t u_t.
+    """
+    Bt, T, Dm = u.shape
+    h = u.new_zeros(Bt, Dm, A.shape[1])
+    ys = []
+    for t in range(T):
+        a = torch.exp(delta[:, t, :, None] * A)
+        h = a * h + (delta[:, t] * u[:, t])[:, :, None] * B[:, t, None, :]
+        ys.append((h * C[:, t, None, :]).sum(-1))
+    return torch.stack(ys, dim=1) + u * D
+
+
+def _scan_chunk_parallel(
+    h0: torch.Tensor, u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor, C: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One chunk of L frames from state h0 (Bt, Dm, N) by a log-depth scan: (y (Bt, L, Dm) without the skip, h_L)."""
+    a = torch.exp(delta[..., None] * A)  # (Bt, L, Dm, N)
+    b = (delta * u)[..., None] * B[:, :, None, :]
+    L = a.shape[1]
+    k = 1
+    while k < L:
+        # Compose each frame's map with the one k frames earlier: (a, b) o (a', b') = (a a', a b' + b).
+        b = torch.cat([b[:, :k], a[:, k:] * b[:, :-k] + b[:, k:]], dim=1)
+        a = torch.cat([a[:, :k], a[:, k:] * a[:, :-k]], dim=1)
+        k *= 2
+    h = a * h0[:, None] + b
+    y = torch.einsum("bldn,bln->bld", h, C)
+    return y, h[:, -1]
+
+
+def _scan_chunk_sequential(
+    h0: torch.Tensor, u: torch.Tensor, delta: torch.Tensor, A: torch.Tensor, B: torch.Tensor, C: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One chunk of L frames: decays and inputs for the whole chunk at once, then one fused
+    multiply-add per frame. Returns (y (Bt, L, Dm) without the skip, h_L)."""
+    a = torch.exp(delta[..., None] * A)  # (Bt, L, Dm, N)
+    b = (delta * u)[..., None] * B[:, :, None, :]
+    h = h0
+    hs = []
+    # unbind, not a[:, i]: the backward of one unbind stacks the frame gradients once, while
+    # each a[:, i] would scatter into its own full-size zero gradient (quadratic in L).
+    for ai, bi in zip(a.unbind(1), b.unbind(1)):
+        h = torch.addcmul(bi, ai, h)
+        hs.append(h)
+    y = torch.einsum("bldn,bln->bld", torch.stack(hs, dim=1), C)
+    return y, h
+
+
+_CHUNK_SCANS = {"sequential": _scan_chunk_sequential, "parallel": _scan_chunk_parallel}
+
+
+def selective_scan(
+    u: torch.Tensor,
+    delta: torch.Tensor,
+    A: torch.Tensor,
+    B: torch.Tensor,
+    C: torch.Tensor,
+    D: torch.Tensor,
+    chunk: int = 32,
+    method: str = "sequential",
+    recompute: bool = False,
+) -> torch.Tensor:
+    """The selective scan of :func:`selective_scan_ref`, in chunks of ``chunk`` frames.
+
+    Same arguments and result as :func:`selective_scan_ref`. ``method``:
+
+    * ``"sequential"`` (default, fastest on a CPU, where the scan is memory-bound): per chunk
+      the decays exp(delta A) and inputs delta B u are computed for all frames in one
+      vectorised step, then the recurrence is one fused multiply-add per frame;
+    * ``"parallel"``: a log-depth Hillis-Steele scan inside each chunk (log2(chunk) steps
+      over (Bt, chunk, Dm, N) tensors; more arithmetic, fewer sequential steps; suits GPUs).
+
+    With ``recompute`` (and gradients enabled) each chunk is recomputed in backward
+    (activation checkpointing), so training memory is O(T/chunk x Bt Dm N) for the carried
+    states plus one chunk's intermediates instead of O(T Bt Dm N) (about 5 tensors of
+    Bt T Dm N floats: 0.9 GB for 32 x 384 frames at the paper's d_inner 384, N 16), at the
+    cost of a second forward pass.
+    """
+    if method not in _CHUNK_SCANS:
+        raise ValueError(f"scan method must be one of {sorted(_CHUNK_SCANS)}, got {method!r}")
+    fn = _CHUNK_SCANS[method]
+    Bt, T, Dm = u.shape
+    h = u.new_zeros(Bt, Dm, A.shape[1])
+    ys = []
+    grad = recompute and torch.is_grad_enabled() and any(x.requires_grad for x in (u, delta, A, B, C))
+    for s in range(0, T, chunk):
+        e = min(T, s + chunk)
+        args = (h, u[:, s:e], delta[:, s:e], A, B[:, s:e], C[:, s:e])
+        y, h = checkpoint(fn, *args, use_reentrant=False) if grad else fn(*args)
+        ys.append(y)
+    return torch.cat(ys, dim=1) + u * D
+
+
+class Mamba(nn.Module):
+    """One Mamba mixer (selective SSM with gating), causal over the time axis.
+
+    Args:
+        d_model: channels in and out.
+        d_state: state size N per channel.
+        d_conv: kernel length of the causal depthwise convolution, frames.
+        expand: d_inner = expand * d_model.
+        dt_rank: rank of the step projection; None = ceil(d_model / 16).
+        dt_min, dt_max: range of the initial steps Delta (log-uniform).
+        chunk: scan chunk length, frames.
+        scan: "sequential" or "parallel" (see :func:`selective_scan`).
+        recompute: checkpoint the scan chunks in backward (see :func:`selective_scan`).
+    """
+
+    def __init__(
+        self,
+        d_model: int,
+        d_state: int = 16,
+        d_conv: int = 4,
+        expand: int = 2,
+        dt_rank: int | None = None,
+        dt_min: float = 1e-3,
+        dt_max: float = 1e-1,
+        chunk: int = 32,
+        scan: str = "sequential",
+        recompute: bool = False,
+    ) -> None:
+        super().__init__()
+        self.d_model, self.d_state, self.d_conv = d_model, d_state, d_conv
+        self.d_inner = expand * d_model
+        self.dt_rank = dt_rank or math.ceil(d_model / 16)
+        self.chunk = chunk
+        self.scan = scan
+        self.recompute = recompute
+        self.in_proj = nn.Linear(d_model, 2 * self.d_inner, bias=False)
+        self.conv = nn.Conv1d(self.d_inner, self.d_inner, d_conv, groups=self.d_inner, bias=True)
+        self.x_proj = nn.Linear(self.d_inner, self.dt_rank + 2 * d_state, bias=False)
+        self.dt_proj = nn.Linear(self.dt_rank, self.d_inner, bias=True)
+        self.out_proj = nn.Linear(self.d_inner, d_model, bias=False)
+        # S4D-real initialisation A_n = -(n + 1); steps log-uniform in [dt_min, dt_max] through
+        # the inverse softplus of the bias, as in the Mamba paper.
+        A = torch.arange(1, d_state + 1, dtype=torch.float32).repeat(self.d_inner, 1)
+        self.A_log = nn.Parameter(torch.log(A))
+        self.D = nn.Parameter(torch.ones(self.d_inner))
+        dt = torch.exp(torch.rand(self.d_inner) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min))
+        with torch.no_grad():
+            self.dt_proj.bias.copy_(dt + torch.log(-torch.expm1(-dt)))
+            nn.init.uniform_(self.dt_proj.weight, -self.dt_rank**-0.5, self.dt_rank**-0.5)
+
+    def forward(self, x: torch.Tensor, *, reference_scan: bool = False) -> torch.Tensor:
+        """x (B, T, d_model) -> (B, T, d_model), causal. ``reference_scan`` uses the sequential scan."""
+        T = x.shape[1]
+        u, z = self.in_proj(x).chunk(2, dim=-1)
+        # Causal depthwise conv: pad d_conv - 1 frames on the left only.
+        u = self.conv(Fn.pad(u.transpose(1, 2), (self.d_conv - 1, 0)))[..., :T].transpose(1, 2)
+        u = Fn.silu(u)
+        dt, Bm, Cm = torch.split(self.x_proj(u), [self.dt_rank, self.d_state, self.d_state], dim=-1)
+        delta = Fn.softplus(self.dt_proj(dt))
+        A = -torch.exp(self.A_log)
+        if reference_scan:
+            y = selective_scan_ref(u, delta, A, Bm, Cm, self.D)
+        else:
+            y = selective_scan(u, delta, A, Bm, Cm, self.D, self.chunk, self.scan, self.recompute)
+        return self.out_proj(y * Fn.silu(z))
+
+
+class ResidualMambaBlock(nn.Module):
+    """Pre-norm residual block x + Mamba(LayerNorm(x)); arguments as :class:`Mamba`."""
+
+    def __init__(self, d_model: int, **kw: int | float | str) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(d_model)
+        self.mixer = Mamba(d_model, **kw)  # type: ignore[arg-type]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, T, d_model) -> (B, T, d_model)."""
+        return x + self.mixer(self.norm(x))

@@ -1,0 +1,350 @@
+"""Differentiable soft rasterizer of contact footprints and the image loss (paper Sec. III-D.3).
+
+Each frame's footprint contour (128 points in mm, :mod:`callibench.contact` layout) is turned
+into a soft coverage by its exact signed distance field,
+
+    alpha_t(pi) = sigmoid(SDF_t(pi) / eps),        SDF > 0 inside the polygon,
+
+gated by the contact probability, g_t = sigmoid((c_t - 0.5) / tau_c), and accumulated by
+saturating coverage, eq. (5):
+
+    I(pi) = 1 - prod_t (1 - g_t alpha_t(pi)) = 1 - exp(sum_t log(1 - g_t alpha_t(pi))).
+
+The SDF is the minimum distance from the pixel centre to the polygon's 128 segments, signed
+by the crossing number (even-odd rule); it is differentiable with respect to the points
+(the sign is piecewise constant). Pixel centres follow :class:`callibench.canvas.Canvas`
+((u + 0.5, v + 0.5), v running down). Distances are computed in pixels and ``eps`` is
+converted from mm, so alpha is the same function of the mm geometry.
+
+Memory and cost. Each frame is evaluated only on a window of pixels around its bounding box,
+widened by ``margin`` x eps on each side: outside it alpha <= sigmoid(-margin) (6e-6 for the
+default margin 12), which is dropped. Frames are sorted by window size and processed in
+chunks of at most ``chunk_elems`` (pixel, segment) pairs; a chunk keeps about 8 float
+tensors of that many elements alive, so the peak working memory is about
+32 bytes x ``chunk_elems`` (64 MiB for the default 2**21) plus the (B, H, W) canvas, for any
+number of frames. With gradients enabled each chunk runs under activation checkpointing,
+so backward stores only the chunk's inputs and its (n, h, w) output window (for 384
+frames of 30 x 30 px windows that is 1.4 MB per trajectory) and recomputes the SDF.
+Frames whose gate is below ``gate_min`` (default 1e-4) are skipped: their contribution to
+the log-transmittance is at most -log(1 - gate_min) ~ 1e-4 per pixel.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch.utils.checkpoint import checkpoint
+
+from ..canvas import Canvas
+from ..contact import F_DIM, N_FREQ, N_POINTS
+
+__all__ = [
+    "RasterSettings",
+    "decode_contour_torch",
+    "polygon_sdf",
+    "contact_gate",
+    "render_contours",
+    "render_states",
+    "boundary_weights",
+    "image_loss",
+]
+
+# Coverage is clamped below 1 before the log so that one saturated frame does not give
+# log(0) = -inf; 1 - 1e-6 leaves I within 1e-6 of 1 where a frame fully covers a pixel.
+_MAX_COVER = 1.0 - 1e-6
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    """Renderer settings.
+
+    Attributes:
+        eps_mm: softness of the SDF sigmoid, mm; None = a quarter pixel of the canvas, where
+            sigmoid(d / eps) has the unit slope at the edge that a pixel's area coverage of a
+            straight edge has (measured: IoU 0.99-0.996 against the simulator's area-coverage
+            ink of the same contact states, 0.96 at half a pixel, 0.91-0.92 at 0.1 px).
+        tau_c: temperature of the contact gate g = sigmoid((c - 0.5) / tau_c), dimensionless.
+        gate_min: frames with gate below this are skipped (see module docstring).
+        margin: window half-margin around each footprint's bounding box, in units of eps.
+        chunk_elems: (pixel, segment) pairs evaluated at once; peak memory ~ 32 B x chunk_elems.
+        full_canvas: evaluate every frame on the whole canvas (the unwindowed reference; slow).
+        checkpoint: recompute chunks in backward instead of storing their intermediates.
+    """
+
+    eps_mm: float | None = None
+    tau_c: float = 0.05
+    gate_min: float = 1e-4
+    margin: float = 12.0
+    chunk_elems: int = 2**21
+    full_canvas: bool = False
+    checkpoint: bool = True
+
+
+def _fourier_basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin of 2 pi k i / 128 for the 32 kept bins k in F's order (+1..+16, -1..-16): (32, 128)."""
+    k = torch.cat([torch.arange(1, N_FREQ + 1), -torch.arange(1, N_FREQ + 1)]).to(torch.float64)
+    i = torch.arange(N_POINTS, dtype=torch.float64)
+    ang = 2.0 * math.pi * k[:, None] * i[None, :] / N_POINTS
+    return torch.cos(ang).to(dtype=dtype, device=device), torch.sin(ang).to(dtype=dtype, device=device)
+
+
+def decode_contour_torch(mu: torch.Tensor, sigma: torch.Tensor, F: torch.Tensor) -> torch.Tensor:
+    """Torch version of :func:`callibench.contact.decode_contour` (same layout, differentiable).
+
+    Args:
+        mu: (..., 2) centroid in mm.
+        sigma: (...,) RMS radius in mm.
+        F: (..., 64) Fourier coefficients [Re c_+, Re c_-, Im c_+, Im c_-].
+
+    Returns:
+        (..., 128, 2) contour points in mm: z_i = sum_k c_k exp(+2 pi 1j k i / 128),
+        p_i = mu + sigma (Re z_i, Im z_i).
+    """
+    if F.shape[-1] != F_DIM:
+        raise ValueError(f"F must have a last axis of length {F_DIM}, got shape {tuple(F.shape)}")
+    cos, sin = _fourier_basis(F.dtype, F.device)
+    re, im = F[..., : 2 * N_FREQ], F[..., 2 * N_FREQ :]
+    # (a + ib)(cos + i sin) = (a cos - b sin) + i (a sin + b cos).
+    x = re @ cos - im @ sin
+    y = re @ sin + im @ cos
+    z = torch.stack([x, y], dim=-1)
+    return mu[..., None, :] + sigma[..., None, None] * z
+
+
+def polygon_sdf(poly: torch.Tensor, qx: torch.Tensor, qy: torch.Tensor) -> torch.Tensor:
+    """Exact signed distance from query points to closed polygons, positive inside.
+
+    Args:
+        poly: (n, P, 2) polygon vertices (closed implicitly, vertex P-1 joins vertex 0).
+        qx, qy: (n, Q) query coordinates, in the same units as ``poly``.
+
+    Returns:
+        (n, Q) signed distance: min over segments of the point-segment distance, positive
+        where the crossing number (even-odd rule) is odd. Differentiable w.r.t. ``poly``
+        and the queries except exactly on the boundary.
+    """
+    ax, ay = poly[..., 0][:, None, :], poly[..., 1][:, None, :]  # (n, 1, P)
+    bx, by = torch.roll(ax, -1, dims=-1), torch.roll(ay, -1, dims=-1)
+    ex, ey = bx - ax, by - ay
+    px, py = qx[..., None], qy[..., None]  # (n, Q, 1)
+    wx, wy = px - ax, py - ay  # (n, Q, P)
+    ee = (ex * ex + ey * ey).clamp_min(1e-20)
+    t = ((wx * ex + wy * ey) / ee).clamp(0.0, 1.0)
+    dx, dy = wx - t * ex, wy - t * ey
+    d2 = (dx * dx + dy * dy).amin(dim=-1)
+    # sqrt'(0) is infinite; the floor only matters for a query exactly on a vertex.
+    dist = torch.sqrt(d2 + 1e-18)
+    with torch.no_grad():
+        straddle = (ay > py) != (by > py)
+        safe_ey = torch.where(ey == 0, torch.ones_like(ey), ey)
+        x_cross = ax + (py - ay) * ex / safe_ey
+        crossings = (straddle & (px < x_cross)).sum(dim=-1)
+        sign = 1.0 - 2.0 * (crossings % 2 == 0).to(dist.dtype)
+    return sign * dist
+
+
+def contact_gate(c: torch.Tensor, tau_c: float = 0.05) -> torch.Tensor:
+    """g = sigmoid((c - 0.5) / tau_c) for contact probabilities ``c`` in [0, 1] (any shape)."""
+    return torch.sigmoid((c - 0.5) / tau_c)
+
+
+def _chunk_logs(
+    poly_px: torch.Tensor, gate: torch.Tensor, r0: torch.Tensor, c0: torch.Tensor, h: int, w: int, inv_eps: float
+) -> torch.Tensor:
+    """log(1 - g alpha) on each frame's (h, w) window starting at pixel (r0, c0): (n, h, w)."""
+    dt, dev = poly_px.dtype, poly_px.device
+    rows = r0[:, None].to(dt) + torch.arange(h, dtype=dt, device=dev)[None, :] + 0.5  # v of centres (n, h)
+    cols = c0[:, None].to(dt) + torch.arange(w, dtype=dt, device=dev)[None, :] + 0.5  # u of centres (n, w)
+    n = poly_px.shape[0]
+    qx = cols[:, None, :].expand(n, h, w).reshape(n, h * w)
+    qy = rows[:, :, None].expand(n, h, w).reshape(n, h * w)
+    alpha = torch.sigmoid(polygon_sdf(poly_px, qx, qy) * inv_eps)
+    cover = (gate[:, None] * alpha).clamp(max=_MAX_COVER)
+    return torch.log1p(-cover).reshape(n, h, w)
+
+
+def render_contours(
+    contours: torch.Tensor, gate: torch.Tensor, canvas: Canvas, settings: RasterSettings = RasterSettings()
+) -> torch.Tensor:
+    """Render footprint polygons into ink coverage by eq. (5).
+
+    Args:
+        contours: (B, T, P, 2) polygon vertices in mm, paper frame (x right, y up). Frames
+            with any non-finite vertex are skipped (e.g. NaN off contact).
+        gate: (B, T) gates g_t in [0, 1] (already passed through the contact gate).
+        canvas: the pixel grid of the output.
+        settings: see :class:`RasterSettings`.
+
+    Returns:
+        (B, H, W) coverage in [0, 1], 1 = ink, rows running down (row 0 = top of the cell).
+        Differentiable w.r.t. ``contours`` and ``gate``.
+    """
+    if contours.ndim != 4 or contours.shape[-1] != 2:
+        raise ValueError(f"contours must have shape (B, T, P, 2) in mm, got {tuple(contours.shape)}")
+    B, T, P, _ = contours.shape
+    if gate.shape != (B, T):
+        raise ValueError(f"gate must have shape (B, T) = ({B}, {T}), got {tuple(gate.shape)}")
+    H = W = int(canvas.px)
+    dt, dev = contours.dtype, contours.device
+    s = canvas.px / canvas.size_mm
+    eps_mm = settings.eps_mm if settings.eps_mm is not None else 0.25 * canvas.mm_per_px
+    if not eps_mm > 0:
+        raise ValueError(f"eps_mm must be > 0 mm, got {eps_mm}")
+    eps_px = eps_mm * s
+    # mm -> continuous pixel coordinates (u, v): u = x s, v = (size - y) s.
+    u = contours[..., 0] * s
+    v = (canvas.size_mm - contours[..., 1]) * s
+    poly = torch.stack([u, v], dim=-1).reshape(B * T, P, 2)
+    g = gate.reshape(B * T)
+
+    with torch.no_grad():
+        finite = torch.isfinite(poly).all(dim=-1).all(dim=-1)
+        keep = finite & (g.detach() >= settings.gate_min)
+        idx = torch.nonzero(keep).flatten()
+        if settings.full_canvas:
+            r0 = torch.zeros_like(idx)
+            c0 = torch.zeros_like(idx)
+            hh = torch.full_like(idx, H)
+            ww = torch.full_like(idx, W)
+        else:
+            m = settings.margin * eps_px
+            pk = poly[idx]
+            lo = pk.amin(dim=1) - m
+            hi = pk.amax(dim=1) + m
+            # Pixel i is inside [lo, hi] when its centre i + 0.5 is: i from ceil(lo - 0.5) to floor(hi - 0.5).
+            c0 = torch.ceil(lo[:, 0] - 0.5).clamp(0, W).long()
+            c1 = (torch.floor(hi[:, 0] - 0.5) + 1).clamp(0, W).long()
+            r0 = torch.ceil(lo[:, 1] - 0.5).clamp(0, H).long()
+            r1 = (torch.floor(hi[:, 1] - 0.5) + 1).clamp(0, H).long()
+            ww, hh = c1 - c0, r1 - r0
+        on = (ww > 0) & (hh > 0)
+        idx, r0, c0, hh, ww = idx[on], r0[on], c0[on], hh[on], ww[on]
+        order = torch.argsort(hh * ww, descending=True)
+        idx, r0, c0, hh, ww = idx[order], r0[order], c0[order], hh[order], ww[order]
+        Hp, Wp = H + (int(hh.max()) if len(hh) else 0), W + (int(ww.max()) if len(ww) else 0)
+
+    total = torch.zeros(B * Hp * Wp, dtype=dt, device=dev)
+    n_all = len(idx)
+    start = 0
+    use_ckpt = settings.checkpoint and torch.is_grad_enabled() and (poly.requires_grad or g.requires_grad)
+    while start < n_all:
+        # One (h, w) window per chunk: the largest height and width among its frames.
+        n = max(1, min(n_all - start, settings.chunk_elems // max(1, int(hh[start] * ww[start]) * P)))
+        while True:
+            h, w = int(hh[start : start + n].max()), int(ww[start : start + n].max())
+            fit = max(1, settings.chunk_elems // max(1, h * w * P))
+            if n <= fit:
+                break
+            n = fit
+        sl = slice(start, start + n)
+        fi = idx[sl]
+        args = (poly[fi], g[fi], r0[sl], c0[sl], h, w, 1.0 / eps_px)
+        logs = checkpoint(_chunk_logs, *args, use_reentrant=False) if use_ckpt else _chunk_logs(*args)
+        with torch.no_grad():
+            b = fi // T
+            rows = r0[sl][:, None] + torch.arange(h, device=dev)[None, :]
+            cols = c0[sl][:, None] + torch.arange(w, device=dev)[None, :]
+            # Pixels of the (h, w) window beyond the frame's own window (or the canvas) land
+            # in the padding of the (Hp, Wp) buffer or carry a value below the margin bound.
+            flat = (b[:, None, None] * Hp + rows[:, :, None]) * Wp + cols[:, None, :]
+        total = total.index_add(0, flat.reshape(-1), logs.reshape(-1))
+        start += n
+    ink = 1.0 - torch.exp(total.reshape(B, Hp, Wp)[:, :H, :W])
+    return ink
+
+
+def render_states(
+    c: torch.Tensor,
+    mu: torch.Tensor,
+    sigma: torch.Tensor,
+    F: torch.Tensor,
+    canvas: Canvas,
+    settings: RasterSettings = RasterSettings(),
+) -> torch.Tensor:
+    """Render contact states C_t = (c, mu, sigma, F) into ink coverage.
+
+    Args:
+        c: (B, T) contact probability in [0, 1].
+        mu: (B, T, 2) centroid, mm. sigma: (B, T) RMS radius, mm. F: (B, T, 64) shape.
+        canvas, settings: as :func:`render_contours`.
+
+    Returns:
+        (B, H, W) coverage in [0, 1]; differentiable w.r.t. every input.
+    """
+    contours = decode_contour_torch(mu, sigma, F)
+    return render_contours(contours, contact_gate(c, settings.tau_c), canvas, settings)
+
+
+def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 0.5) -> np.ndarray:
+    """Boundary-distance weights of a target ink image for L_bd.
+
+    The target is binarised at ``threshold``; d is each pixel's Euclidean distance to the
+    ink boundary, in px (``scipy.ndimage.distance_transform_edt`` of the ink inside and of
+    the paper outside, minus half a pixel so that the boundary lies between pixel centres);
+    w = exp(-d / d0_px). Pixels next to a stroke edge weigh ~0.85 (for d0 = 3 px) and fall
+    off over a few pixels, so the term concentrates on contours and width changes.
+
+    Args:
+        target: (H, W) or (B, H, W) coverage in [0, 1].
+        d0_px: decay length in px.
+
+    Returns:
+        float32 weights of the same shape; all zero for an image without a boundary.
+    """
+    t = np.asarray(target)
+    if t.ndim == 3:
+        return np.stack([boundary_weights(x, d0_px, threshold) for x in t])
+    ink = t >= threshold
+    if ink.all() or not ink.any():
+        return np.zeros(t.shape, dtype=np.float32)
+    d = np.where(ink, ndimage.distance_transform_edt(ink), ndimage.distance_transform_edt(~ink)) - 0.5
+    return np.exp(-d / d0_px).astype(np.float32)
+
+
+def image_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    *,
+    lambda_bd: float = 1.0,
+    d0_px: float = 3.0,
+    eps: float = 1e-6,
+) -> dict[str, torch.Tensor]:
+    """The image loss of eq. (6): L = BCE + Dice + 0.25 L1 + lambda_bd L_bd.
+
+    Args:
+        pred: (B, H, W) predicted coverage in [0, 1].
+        target: (B, H, W) target coverage in [0, 1].
+        weights: (B, H, W) boundary weights from :func:`boundary_weights`; computed from
+            ``target`` when None (no gradient flows through them).
+        lambda_bd: weight of the boundary term.
+        d0_px: decay length of the boundary weights when they are computed here, px.
+        eps: clamp of ``pred`` inside the logs and smoothing of Dice.
+
+    Returns:
+        dict with ``loss`` and its terms ``bce``, ``dice``, ``l1``, ``bd`` (scalars):
+        BCE is the per-pixel mean; Dice = 1 - (2 sum p t + 1) / (sum p + sum t + 1) per image,
+        averaged; L1 the per-pixel mean |p - t|; L_bd = sum(w BCE) / sum(w) per image,
+        averaged over images that have a boundary.
+    """
+    if pred.shape != target.shape or pred.ndim != 3:
+        raise ValueError(f"pred and target must both be (B, H, W); got {tuple(pred.shape)} and {tuple(target.shape)}")
+    target = target.to(pred.dtype)
+    if weights is None:
+        weights = torch.from_numpy(boundary_weights(target.detach().cpu().numpy(), d0_px)).to(pred)
+    p = pred.clamp(eps, 1.0 - eps)
+    bce_map = -(target * torch.log(p) + (1.0 - target) * torch.log1p(-p))
+    bce = bce_map.mean()
+    inter = (pred * target).sum(dim=(1, 2))
+    dice = (1.0 - (2.0 * inter + 1.0) / (pred.sum(dim=(1, 2)) + target.sum(dim=(1, 2)) + 1.0)).mean()
+    l1 = (pred - target).abs().mean()
+    wsum = weights.sum(dim=(1, 2))
+    has = wsum > 0
+    per = (weights * bce_map).sum(dim=(1, 2)) / wsum.clamp_min(1e-12)
+    bd = per[has].mean() if bool(has.any()) else pred.sum() * 0.0
+    loss = bce + dice + 0.25 * l1 + lambda_bd * bd
+    return {"loss": loss, "bce": bce, "dice": dice, "l1": l1, "bd": bd}

@@ -1,0 +1,307 @@
+"""Stage I (paper Sec. III-F.1): drive the particle simulator with the train-split
+trajectories, cache the contact states, train the neural contact surrogate S_psi.
+
+Teacher data. Every train-split trajectory is resampled to the surrogate's fixed rate and,
+besides itself, ``n_aug`` seeded variants of it are simulated: a rotation about the
+vertical through the cell centre (|angle| <= 30 deg, poses rotated with it), an xy shift
+(<= 8 mm), a press-depth scale in [0.6, 1.4] (only z < 0 is scaled), an extra tilt of the
+handle (<= 10 deg about a random horizontal axis) and a time scale in [0.7, 1.4] (writing
+speed). The targets stay the simulator's own output for the trajectory it was given; the
+variants only widen the input distribution when the dataset is as small as the demo root.
+
+Cache. The states are stored as one ``.npz`` under ``<root>/cache/surrogate/`` named by a
+key over the data hash (sha256 of the split's sample ids and log bytes), the brush
+parameters, the rate, the augmentation count and the seed; a second run with the same
+inputs loads it instead of simulating.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from ..canvas import DEFAULT_CANVAS, Canvas
+from ..contact import STATE_DIM
+from ..trajectory import Trajectory
+from .surrogate import CONFIGS, ContactSurrogate, Normalization, SurrogateConfig, save_checkpoint, surrogate_loss
+
+__all__ = [
+    "TeacherData",
+    "data_hash",
+    "augment_trajectory",
+    "split_trajectories",
+    "build_teacher_data",
+    "train_surrogate",
+    "TrainSettings",
+]
+
+CACHE_VERSION = 1
+
+
+def data_hash(root: str | Path, split: str) -> str:
+    """sha256 (hex) over the sorted sample ids of ``split`` and the bytes of their logs."""
+    from ..data.dataset import CalliTrajDataset
+
+    ds = CalliTrajDataset(root, split)
+    h = hashlib.sha256(f"split={split}\n".encode())
+    for sid, rel in sorted(zip(ds.index["sample_id"], ds.index["path"])):
+        h.update(f"{sid}\n".encode())
+        h.update(hashlib.sha256((Path(root) / rel).read_bytes()).digest())
+    return h.hexdigest()
+
+
+def split_trajectories(root: str | Path, split: str) -> list[tuple[str, Trajectory]]:
+    """(sample_id, trajectory) of every sample of ``split`` of a dataset root."""
+    from ..data.dataset import CalliTrajDataset
+
+    return [(s.meta.sample_id, s.trajectory) for s in CalliTrajDataset(root, split)]
+
+
+def augment_trajectory(traj: Trajectory, rng: np.random.Generator, canvas: Canvas = DEFAULT_CANVAS) -> Trajectory:
+    """One random variant of ``traj`` (see module docstring for the ranges)."""
+    c = np.array([canvas.size_mm / 2, canvas.size_mm / 2, 0.0])
+    yaw = Rotation.from_euler("z", rng.uniform(-30.0, 30.0), degrees=True)
+    axis_ang = rng.uniform(0.0, 2 * np.pi)
+    tilt = Rotation.from_rotvec(np.radians(rng.uniform(0.0, 10.0)) * np.array([np.cos(axis_ang), np.sin(axis_ang), 0.0]))
+    pos = yaw.apply(traj.pos - c) + c
+    pos[:, :2] += rng.uniform(-8.0, 8.0, size=2)
+    depth = rng.uniform(0.6, 1.4)
+    pos[:, 2] = np.where(pos[:, 2] < 0, pos[:, 2] * depth, pos[:, 2])
+    quat = (tilt * yaw * Rotation.from_quat(traj.quat)).as_quat()
+    t = (traj.t - traj.t[0]) * rng.uniform(0.7, 1.4)
+    return Trajectory(t, pos, quat)
+
+
+@dataclass
+class TeacherData:
+    """Padded teacher sequences.
+
+    Attributes:
+        pos: (N, T, 3) float32 mm; quat: (N, T, 4) float32; states: (N, T, 68) float32 packed
+        contact states; lengths: (N,) int frames; source: (N,) sample id of each sequence;
+        meta: dict (key, data hash, brush params, rate, n_aug, seed, simulation time).
+        Frames past a sequence's length repeat its last pose and are masked out.
+    """
+
+    pos: np.ndarray
+    quat: np.ndarray
+    states: np.ndarray
+    lengths: np.ndarray
+    source: np.ndarray
+    meta: dict[str, Any]
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(N, T) bool, real frames."""
+        return np.arange(self.pos.shape[1])[None, :] < self.lengths[:, None]
+
+
+def _pad(arrs: Sequence[np.ndarray], T: int) -> np.ndarray:
+    return np.stack([np.concatenate([a, np.repeat(a[-1:], T - len(a), axis=0)]) if len(a) < T else a for a in arrs])
+
+
+def build_teacher_data(
+    root: str | Path,
+    split: str = "train",
+    *,
+    params: Any = None,
+    rate_hz: float = 120.0,
+    n_aug: int = 12,
+    seed: int = 0,
+    sim_batch: int = 8,
+    cache_dir: str | Path | None = None,
+    log: Callable[[str], None] = print,
+) -> TeacherData:
+    """Simulate (or load from the cache) the teacher contact states of a split.
+
+    Args:
+        root: dataset root. split: which split drives the simulator.
+        params: ``callibench.sim.BrushParams`` (None = the default brush).
+        rate_hz: resampling rate, Hz (the surrogate's rate).
+        n_aug: augmented variants per trajectory besides the original.
+        seed: seed of the augmentation and of the simulator's root sampling.
+        sim_batch: trajectories per ``simulate_batch`` call.
+        cache_dir: where the npz goes; default ``<root>/cache/surrogate``.
+    """
+    from ..sim import BrushParams, simulate_batch
+
+    params = params or BrushParams()
+    dh = data_hash(root, split)
+    key_src = json.dumps(
+        {"v": CACHE_VERSION, "data": dh, "brush": params.to_dict(), "rate": rate_hz, "n_aug": n_aug, "seed": seed},
+        sort_keys=True,
+    )
+    key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
+    cache = Path(cache_dir) if cache_dir is not None else Path(root) / "cache" / "surrogate"
+    f = cache / f"teacher-{split}-{key}.npz"
+    if f.is_file():
+        z = np.load(f, allow_pickle=False)
+        log(f"teacher cache hit: {f}")
+        return TeacherData(z["pos"], z["quat"], z["states"], z["lengths"], z["source"], json.loads(str(z["meta"])))
+    rng = np.random.default_rng(seed)
+    trajs: list[Trajectory] = []
+    source: list[str] = []
+    for sid, tr in split_trajectories(root, split):
+        for k in range(n_aug + 1):
+            v = tr if k == 0 else augment_trajectory(tr, rng)
+            trajs.append(v.resample_time(rate_hz))
+            source.append(sid)
+    if not trajs:
+        raise ValueError(f"{root}: split {split!r} has no samples to drive the simulator with")
+    t0 = time.perf_counter()
+    states = []
+    for i in range(0, len(trajs), sim_batch):
+        for r in simulate_batch(trajs[i : i + sim_batch], params, DEFAULT_CANVAS, seed, ink=False):
+            states.append(r.contact.to_array().astype(np.float32))
+        log(f"simulated {min(i + sim_batch, len(trajs))}/{len(trajs)} trajectories ({time.perf_counter() - t0:.1f} s)")
+    sim_s = time.perf_counter() - t0
+    T = max(len(t) for t in trajs)
+    meta = {
+        "key": key, "data_hash": dh, "split": split, "brush": params.to_dict(), "rate_hz": rate_hz,
+        "n_aug": n_aug, "seed": seed, "n_sequences": len(trajs), "simulation_s": sim_s,
+    }
+    data = TeacherData(
+        _pad([t.pos.astype(np.float32) for t in trajs], T),
+        _pad([t.quat.astype(np.float32) for t in trajs], T),
+        _pad(states, T),
+        np.array([len(t) for t in trajs]),
+        np.array(source),
+        meta,
+    )
+    # Padded state frames repeat the last frame; they are masked, but zero them for clarity.
+    data.states[~data.mask] = 0.0
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, pos=data.pos, quat=data.quat, states=data.states, lengths=data.lengths,
+                        source=data.source, meta=json.dumps(meta, sort_keys=True))
+    tmp.replace(f)
+    log(f"teacher cache written: {f} ({len(trajs)} sequences, {T} frames max, {sim_s:.1f} s simulation)")
+    return data
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Optimiser settings of Stage I.
+
+    Attributes:
+        epochs: passes over the teacher sequences. batch_size: sequences per step.
+        lr: AdamW peak learning rate (cosine decay to 5% over all steps, 20-step warm-up).
+        weight_decay: AdamW weight decay. seed: initialisation and shuffling seed.
+        grad_clip: gradient norm clip.
+    """
+
+    epochs: int = 150
+    batch_size: int = 8
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    grad_clip: float = 1.0
+
+
+def _evaluate(model: ContactSurrogate, data: TeacherData, batch: int = 16) -> dict[str, float]:
+    """Mean eq. (4) terms and contact accuracy over all sequences of ``data``."""
+    model.eval()
+    sums: dict[str, float] = {}
+    n = 0
+    correct = total = 0
+    mask = data.mask
+    with torch.no_grad():
+        for i in range(0, len(data.pos), batch):
+            sl = slice(i, i + batch)
+            out = model(torch.from_numpy(data.pos[sl]), torch.from_numpy(data.quat[sl]))
+            tgt = torch.from_numpy(data.states[sl])
+            m = torch.from_numpy(mask[sl])
+            parts = surrogate_loss(out, tgt, m)
+            w = len(data.pos[sl])
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * w
+            n += w
+            pred = out["c"] > 0.5
+            correct += int(((pred == (tgt[..., 0] > 0.5)) & m).sum())
+            total += int(m.sum())
+    res = {k: v / n for k, v in sums.items()}
+    res["contact_acc"] = correct / max(total, 1)
+    return res
+
+
+def train_surrogate(
+    data: TeacherData,
+    config: SurrogateConfig = CONFIGS["small"],
+    settings: TrainSettings = TrainSettings(),
+    *,
+    val: TeacherData | None = None,
+    log: Callable[[str], None] = print,
+) -> tuple[ContactSurrogate, list[dict[str, float]]]:
+    """Train S_psi on teacher sequences with eq. (4). Returns (model in eval mode, per-epoch log rows)."""
+    torch.manual_seed(settings.seed)
+    mask = data.mask
+    norm = Normalization.fit(data.pos.astype(np.float64), mask)
+    model = ContactSurrogate(config, norm)
+    opt = torch.optim.AdamW(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    N = len(data.pos)
+    steps_per_epoch = math.ceil(N / settings.batch_size)
+    total_steps = settings.epochs * steps_per_epoch
+    warm = min(20, total_steps // 10 + 1)
+
+    def lr_at(step: int) -> float:
+        if step < warm:
+            return (step + 1) / warm
+        p = (step - warm) / max(1, total_steps - warm)
+        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p))
+
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
+    rng = np.random.default_rng(settings.seed)
+    pos_t, quat_t = torch.from_numpy(data.pos), torch.from_numpy(data.quat)
+    st_t, mask_t = torch.from_numpy(data.states), torch.from_numpy(mask)
+    rows: list[dict[str, float]] = []
+    t0 = time.perf_counter()
+    for epoch in range(settings.epochs):
+        model.train()
+        perm = rng.permutation(N)
+        acc: dict[str, float] = {}
+        for s in range(steps_per_epoch):
+            idx = torch.from_numpy(perm[s * settings.batch_size : (s + 1) * settings.batch_size])
+            # Crop the batch to its longest sequence: padding beyond it is all masked.
+            Tb = int(data.lengths[idx.numpy()].max())
+            out = model(pos_t[idx, :Tb], quat_t[idx, :Tb])
+            parts = surrogate_loss(out, st_t[idx, :Tb], mask_t[idx, :Tb])
+            opt.zero_grad(set_to_none=True)
+            parts["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
+            opt.step()
+            sched.step()
+            for k, v in parts.items():
+                acc[k] = acc.get(k, 0.0) + float(v.detach()) / steps_per_epoch
+        row = {"epoch": epoch + 1, "time_s": round(time.perf_counter() - t0, 2), "lr": sched.get_last_lr()[0],
+               **{f"train_{k}": v for k, v in acc.items()}}
+        if val is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == settings.epochs):
+            row.update({f"val_{k}": v for k, v in _evaluate(model, val).items()})
+        rows.append(row)
+        if (epoch + 1) % 10 == 0 or epoch == 0 or epoch + 1 == settings.epochs:
+            log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))
+    model.eval()
+    return model, rows
+
+
+def save_trained(
+    out: str | Path, model: ContactSurrogate, data: TeacherData, settings: TrainSettings, rows: list[dict[str, float]],
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Save the checkpoint with data hash, brush parameters, teacher meta and training summary."""
+    info = {
+        "data_hash": data.meta["data_hash"],
+        "brush": data.meta["brush"],
+        "teacher": {k: v for k, v in data.meta.items() if k not in ("brush",)},
+        "train": {**settings.__dict__, "final": rows[-1] if rows else {}},
+        **(extra or {}),
+    }
+    return save_checkpoint(out, model, info)

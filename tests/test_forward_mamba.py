@@ -1,0 +1,90 @@
+"""Mamba block and selective scan (callibench.forward.mamba)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from callibench.forward.mamba import Mamba, ResidualMambaBlock, selective_scan, selective_scan_ref
+
+torch.set_num_threads(1)
+
+
+def _inputs(Bt=2, T=37, Dm=6, N=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(Bt, T, Dm, generator=g, dtype=torch.float64)
+    delta = torch.rand(Bt, T, Dm, generator=g, dtype=torch.float64) * 0.8
+    A = -torch.rand(Dm, N, generator=g, dtype=torch.float64) * 4
+    B = torch.randn(Bt, T, N, generator=g, dtype=torch.float64)
+    C = torch.randn(Bt, T, N, generator=g, dtype=torch.float64)
+    D = torch.randn(Dm, generator=g, dtype=torch.float64)
+    return u, delta, A, B, C, D
+
+
+def _naive(u, delta, A, B, C, D):
+    """Element-by-element recurrence h[b, d, n] = exp(delta A) h + delta B u, y = sum_n C h + D u."""
+    Bt, T, Dm = u.shape
+    N = A.shape[1]
+    y = torch.zeros_like(u)
+    for b in range(Bt):
+        for d in range(Dm):
+            h = [0.0] * N
+            for t in range(T):
+                acc = 0.0
+                for n in range(N):
+                    h[n] = float(torch.exp(delta[b, t, d] * A[d, n])) * h[n] + float(delta[b, t, d] * B[b, t, n] * u[b, t, d])
+                    acc += float(C[b, t, n]) * h[n]
+                y[b, t, d] = acc + float(D[d] * u[b, t, d])
+    return y
+
+
+def test_reference_scan_equals_naive_recurrence():
+    args = _inputs(Bt=1, T=9, Dm=3, N=2)
+    torch.testing.assert_close(selective_scan_ref(*args), _naive(*args))
+
+
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+@pytest.mark.parametrize("chunk", [1, 5, 16, 64])
+def test_chunked_scan_equals_recurrence(method, chunk):
+    args = _inputs()
+    torch.testing.assert_close(selective_scan(*args, chunk=chunk, method=method), selective_scan_ref(*args))
+
+
+def test_recompute_gives_same_gradients():
+    args = [a.clone().requires_grad_() for a in _inputs(T=20)]
+    g1 = torch.autograd.grad(selective_scan(*args, chunk=8).sum(), args)
+    g2 = torch.autograd.grad(selective_scan(*args, chunk=8, recompute=True).sum(), args)
+    g3 = torch.autograd.grad(selective_scan_ref(*args).sum(), args)
+    for a, b, c in zip(g1, g2, g3):
+        torch.testing.assert_close(a, b)
+        torch.testing.assert_close(a, c)
+
+
+@pytest.mark.parametrize("scan", ["sequential", "parallel"])
+def test_mamba_is_causal_and_matches_reference(scan):
+    torch.manual_seed(0)
+    m = Mamba(8, d_state=4, chunk=8, scan=scan).double()
+    x = torch.randn(2, 30, 8, dtype=torch.float64)
+    y = m(x)
+    torch.testing.assert_close(y, m(x, reference_scan=True))
+    t = 17
+    x2 = x.clone()
+    x2[:, t + 1 :] = torch.randn(2, 30 - t - 1, 8, dtype=torch.float64) * 5
+    y2 = m(x2)
+    torch.testing.assert_close(y2[:, : t + 1], y[:, : t + 1])
+    assert not torch.allclose(y2[:, t + 1 :], y[:, t + 1 :])
+    # And by the Jacobian: d y_t / d x_s = 0 for s > t.
+    xs = x[:1, :12].clone().requires_grad_()
+    J = torch.autograd.functional.jacobian(lambda z: m(z).sum(-1), xs)  # (1, 12, 1, 12, 8)
+    Jm = J[0, :, 0].abs().sum(-1)  # (12 outputs, 12 inputs)
+    assert torch.all(torch.triu(Jm, diagonal=1) == 0)
+    assert torch.all(torch.diagonal(Jm) > 0)
+
+
+def test_residual_block_shapes_and_steps():
+    blk = ResidualMambaBlock(12, d_state=8)
+    x = torch.randn(3, 20, 12)
+    assert blk(x).shape == x.shape
+    # Initial steps Delta = softplus(bias) lie in [dt_min, dt_max].
+    dt = torch.nn.functional.softplus(blk.mixer.dt_proj.bias.detach())
+    assert float(dt.min()) >= 1e-3 - 1e-6 and float(dt.max()) <= 1e-1 + 1e-6

@@ -1,0 +1,158 @@
+"""Soft rasterizer and image loss (callibench.forward.raster)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from callibench.canvas import Canvas
+from callibench.contact import decode_contour, encode_contour
+from callibench.forward.raster import (
+    RasterSettings,
+    boundary_weights,
+    decode_contour_torch,
+    image_loss,
+    polygon_sdf,
+    render_contours,
+    render_states,
+)
+
+torch.set_num_threads(1)
+
+
+def _star(cx: float, cy: float, r: float, n: int = 128, k: int = 5, amp: float = 0.3, phase: float = 0.0) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    rr = r * (1 + amp * np.cos(k * a + phase))
+    return np.stack([cx + rr * np.cos(a), cy + rr * np.sin(a)], axis=-1)
+
+
+def test_torch_decode_matches_numpy_decode():
+    rng = np.random.default_rng(0)
+    mu, sigma, F = rng.normal(size=(3, 2)) * 5, rng.uniform(0.5, 2, 3), rng.normal(size=(3, 64)) * 0.2
+    ref = decode_contour(mu, sigma, F)
+    got = decode_contour_torch(torch.tensor(mu), torch.tensor(sigma), torch.tensor(F)).numpy()
+    np.testing.assert_allclose(got, ref, atol=1e-10)
+    # And a round trip through the numpy encoder.
+    star = _star(10, 20, 3)
+    m, s, f = encode_contour(star)
+    back = decode_contour_torch(torch.tensor(m), torch.tensor(s), torch.tensor(f)).numpy()
+    np.testing.assert_allclose(back, decode_contour(m, s, f), atol=1e-10)
+
+
+def test_polygon_sdf_square():
+    sq = torch.tensor([[[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]], dtype=torch.float64)
+    qx = torch.tensor([[1.0, 1.5, 3.0, -1.0, 3.0]], dtype=torch.float64)
+    qy = torch.tensor([[1.0, 1.0, 1.0, 1.0, 3.0]], dtype=torch.float64)
+    d = polygon_sdf(sq, qx, qy)[0].numpy()
+    np.testing.assert_allclose(d, [1.0, 0.5, -1.0, -1.0, -np.sqrt(2.0)], atol=1e-9)
+    # Orientation does not matter (even-odd sign, unsigned distance).
+    d2 = polygon_sdf(sq.flip(1), qx, qy)[0].numpy()
+    np.testing.assert_allclose(d2, d, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matches_opencv_rasterisation(seed):
+    from callibench.sim import polygon_coverage
+
+    cv = Canvas(20.0, 64)
+    rng = np.random.default_rng(seed)
+    poly = _star(rng.uniform(6, 14), rng.uniform(6, 14), rng.uniform(2, 4), amp=0.35, phase=rng.uniform(0, 6))
+    ours = render_contours(torch.tensor(poly)[None, None], torch.ones(1, 1, dtype=torch.float64), cv,
+                           RasterSettings(eps_mm=0.01)).numpy()[0]
+    r0, c0, al = polygon_coverage(poly, cv, supersample=8)
+    ref = np.zeros(cv.shape)
+    ref[r0 : r0 + al.shape[0], c0 : c0 + al.shape[1]] = al
+    a, b = ours >= 0.5, ref >= 0.5
+    assert (a & b).sum() / (a | b).sum() > 0.97
+
+
+def test_chunked_equals_unchunked():
+    cv = Canvas(16.0, 32)
+    rng = np.random.default_rng(3)
+    polys = np.stack([[_star(rng.uniform(4, 12), rng.uniform(4, 12), rng.uniform(0.8, 2.5), n=32, phase=rng.uniform(0, 6))
+                       for _ in range(6)] for _ in range(2)])
+    gate = torch.tensor(rng.uniform(0.2, 1.0, (2, 6)))
+    con = torch.tensor(polys)
+    full = render_contours(con, gate, cv, RasterSettings(full_canvas=True))
+    chunked = render_contours(con, gate, cv, RasterSettings(chunk_elems=3000))
+    np.testing.assert_allclose(chunked.numpy(), full.numpy(), atol=2e-5)
+    # NaN contours (off-contact frames) are skipped.
+    con2 = con.clone()
+    con2[0, 2] = float("nan")
+    g2 = gate.clone()
+    g2[0, 2] = 0.0
+    np.testing.assert_allclose(render_contours(con2, gate, cv).numpy(), render_contours(con, g2, cv).numpy(), atol=1e-6)
+
+
+def test_gradcheck_rasterizer_and_loss():
+    cv = Canvas(6.0, 10)
+    poly = torch.tensor(np.stack([_star(3.0, 3.1, 1.3, n=7, amp=0.2), _star(2.6, 3.4, 1.0, n=7, amp=0.1, phase=1.0)])[None],
+                        dtype=torch.float64, requires_grad=True)
+    gate = torch.tensor([[0.7, 0.9]], dtype=torch.float64, requires_grad=True)
+    st = RasterSettings(eps_mm=0.4, checkpoint=False)
+    assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st), (poly, gate), atol=1e-6)
+    st_ck = RasterSettings(eps_mm=0.4, checkpoint=True, chunk_elems=200)
+    assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st_ck), (poly, gate), atol=1e-6)
+    target = torch.zeros(1, 10, 10, dtype=torch.float64)
+    target[0, 3:7, 2:8] = 1.0
+    w = torch.from_numpy(boundary_weights(target.numpy())).double()
+    pred = torch.rand(1, 10, 10, dtype=torch.float64).mul(0.8).add(0.1).requires_grad_()
+    assert torch.autograd.gradcheck(lambda p: image_loss(p, target, w)["loss"], (pred,))
+
+
+def test_render_states_gradients_reach_states():
+    cv = Canvas(20.0, 32)
+    mu, sigma, F = encode_contour(_star(10, 10, 3))
+    c = torch.tensor([[0.9]], requires_grad=True)
+    m = torch.tensor(mu[None, None], requires_grad=True)
+    s = torch.tensor([[float(sigma)]], requires_grad=True)
+    f = torch.tensor(F[None, None], requires_grad=True)
+    ink = render_states(c, m, s, f, cv)
+    target = torch.zeros_like(ink)
+    target[:, 10:20, 10:20] = 1
+    image_loss(ink, target)["loss"].backward()
+    for t in (c, m, s, f):
+        assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
+
+
+def test_boundary_weights_and_loss_values():
+    t = np.zeros((8, 8), np.float32)
+    t[2:6, 2:6] = 1
+    w = boundary_weights(t, d0_px=3.0)
+    assert w[2, 2] == pytest.approx(np.exp(-0.5 / 3.0))
+    assert w[1, 3] == pytest.approx(np.exp(-0.5 / 3.0))
+    assert w[4, 4] < w[3, 3] or w[4, 4] == pytest.approx(w[3, 3])
+    assert not boundary_weights(np.zeros((4, 4))).any()
+    tt = torch.from_numpy(t)[None]
+    perfect = image_loss(tt.clone(), tt)
+    assert float(perfect["dice"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(perfect["l1"]) == 0.0
+    worse = image_loss(1 - tt, tt)
+    assert float(worse["loss"]) > float(perfect["loss"])
+
+
+def test_matches_simulator_ink():
+    from callibench.sim import BrushParams, simulate
+    from callibench.trajectory import Trajectory
+
+    cv = Canvas(80.0, 256)
+    T = 40
+    t = np.arange(T) / 120.0
+    x = np.linspace(30, 50, T)
+    z = np.concatenate([np.linspace(1, -3, 8), np.full(T - 16, -3.0), np.linspace(-3, 1, 8)])
+    pos = np.stack([x, np.full(T, 40.0), z], axis=-1)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (T, 1))
+    prm = BrushParams(n_bristles=150, n_particles=20, n_kinematic=3)
+    res = simulate(Trajectory(t, pos, quat), prm, cv, 0)
+    st = res.contact
+    assert st.c.sum() > 10
+    # The simulator's own footprint polygons through the soft rasterizer ...
+    raw = render_contours(torch.tensor(res.contours)[None], torch.tensor(st.c)[None], cv).numpy()[0]
+    # ... and its contact states (32-frequency Fourier contours) through the torch decode.
+    dec = render_states(torch.tensor(st.c)[None], torch.tensor(st.mu)[None], torch.tensor(st.sigma)[None],
+                        torch.tensor(st.F)[None], cv).numpy()[0]
+    b = res.ink >= 0.5
+    for ink, floor in ((raw, 0.95), (dec, 0.9)):
+        a = ink >= 0.5
+        assert (a & b).sum() / (a | b).sum() > floor
