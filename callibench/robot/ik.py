@@ -14,9 +14,11 @@ Jacobian (mj_jacSite) at the ``tcp`` site, position rows in mm/rad. The problem 
 built once in cvxpy with Parameters (DPP) and re-solved every step (Clarabel by default, OSQP on request).
 
 After each step the pose at q_k is compared with the target: a residual above the
-tolerance marks the step ``unreachable`` when a static solve from q_k cannot reach the
-target either (out of the workspace), else ``too_fast`` (a speed bound was active),
-``joint_limit`` (a position bound was active) or ``unreachable`` (neither: singular); a solver failure marks it ``infeasible`` and leaves the joints where they were.
+tolerance marks the step ``joint_limit`` when a position bound is active and the target is
+not reached, ``unreachable`` when a static solve from q_k cannot reach the target either
+and no bound is active (out of the workspace), ``too_fast`` when the target could be held
+but a speed bound stopped the arm getting there in one step. A solver failure marks it
+``infeasible`` and leaves the joints where they were.
 Errors never feed forward silently: the next step starts from the joints actually reached.
 """
 
@@ -182,7 +184,8 @@ def solve_pose_multistart(
     scene: Scene, pos_mm: np.ndarray, quat: np.ndarray, *, params: IKParams = IKParams()
 ) -> tuple[np.ndarray, bool, tuple[float, float]]:
     """Static IK from a fixed set of seeds; among converged solutions with the elbow and wrists
-    at least MIN_LINK_HEIGHT_M above the table, picks the one farthest from singularity (largest smallest singular value of the weighted Jacobian).
+    at least MIN_LINK_HEIGHT_M above the table, picks the one farthest from singularity
+    (largest smallest singular value of the weighted Jacobian).
     Returns (q, converged, (pos error mm, rot error deg)) like :func:`solve_pose`."""
     import mujoco
 
@@ -385,14 +388,13 @@ def plan(scene: Scene, traj: Trajectory, params: IKParams = IKParams(), *, q_sta
             # to in one step is too fast; one it cannot hold at all is out of reach.
             _, holdable, _ = solve_pose(scene, target.pos[k], target.quat[k], q[k], params=params,
                                         iters=60, tol_mm=params.pos_tol_mm, tol_deg=params.rot_tol_deg, data=d_static)
+            at_limit = bool(np.any(q[k] <= lo_lim + 1e-6) or np.any(q[k] >= hi_lim - 1e-6))
             if not holdable:
-                status[k] = "unreachable"
+                status[k] = "joint_limit" if at_limit else "unreachable"
             elif dq is not None and np.any(np.abs(dq) >= vstep * (1 - 1e-4)):
                 status[k] = "too_fast"
-            elif np.any(q[k] <= lo_lim + 1e-6) or np.any(q[k] >= hi_lim - 1e-6):
-                status[k] = "joint_limit"
             else:
-                status[k] = "unreachable"
+                status[k] = "joint_limit" if at_limit else "unreachable"
     return IKResult(target.t, q, target, pos_err, rot_err, status, solver_status, solve_s, params)
 
 

@@ -196,6 +196,24 @@ class Scene:
         d = self.data if data is None else data
         return float(d.xpos[self.link_bodies, 2].min())
 
+    def skeleton_mm(self, q: np.ndarray) -> np.ndarray:
+        """Arm skeletons for joint trajectories q (K, n) rad: (K, n + 2, 3) points in the paper
+        frame, mm: the origins of the joint bodies from the base, the flange, then the brush tip.
+        For drawing the arm as a polyline (e.g. in a rerun recording)."""
+        import mujoco
+
+        q = np.atleast_2d(np.asarray(q, float))
+        d = mujoco.MjData(self.model)
+        bodies = np.array([self.model.jnt_bodyid[self.model.dof_jntid[a]] for a in self.dof_adr])
+        fsite = self.model.site(self.arm.flange_site).id
+        out = np.zeros((len(q), len(bodies) + 2, 3))
+        for k, qk in enumerate(q):
+            d.qpos[self.qpos_adr] = qk
+            mujoco.mj_kinematics(self.model, d)
+            pts = np.vstack([d.xpos[bodies], d.site_xpos[fsite], d.site_xpos[self.tcp_site]])
+            out[k] = (pts - self.paper_p) @ self.paper_R * MM_PER_M
+        return out
+
     def tcp_world(self, data: object | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The brush tip in the world: position (3,) m and rotation (3, 3), from current kinematics."""
         d = self.data if data is None else data
@@ -286,20 +304,24 @@ def build_scene(
     brush: BrushTool | None = None,
     *,
     menagerie_root: str | os.PathLike | None = None,
+    arm: ArmSpec | None = None,
 ) -> Scene:
     """Compile the replay scene for ``robot`` ("builtin" or "menagerie:<model dir>").
 
     The arm's own actuators are replaced by one position servo per joint (kp, kv of
     :class:`ArmSpec`, force range = torque limit), every arm body gets gravity
-    compensation, and the brush tool, paper and table are added. Returns a :class:`Scene`.
+    compensation, and the brush tool, paper and table are added. ``arm`` overrides the
+    built-in arm's description (e.g. narrower limits); it is ignored for menagerie arms.
+    Returns a :class:`Scene`.
     """
     import mujoco
 
     placement = placement or Placement()
     brush = brush or BrushTool()
     if robot in ("builtin", BUILTIN_NAME):
-        spec = mujoco.MjSpec.from_string(builtin_ur5e_mjcf())
-        arm, source = UR5E_SPEC, "generated from the UR5e DH table (callibench.robot.arm)"
+        arm = arm or UR5E_SPEC
+        spec = mujoco.MjSpec.from_string(builtin_ur5e_mjcf(arm))
+        source = "generated from the UR5e DH table (callibench.robot.arm)"
     elif robot.startswith("menagerie:"):
         spec, arm, source = _menagerie_spec(robot.split(":", 1)[1], menagerie_root)
     else:

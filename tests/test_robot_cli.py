@@ -1,0 +1,56 @@
+"""`callibench replay LOG.mcap` on a small log written with write_sample."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("cvxpy")
+
+from callibench.cli import main  # noqa: E402
+from callibench.data.mcap_io import Sample, SampleMeta, read_sample, write_sample  # noqa: E402
+from callibench.trajectory import Trajectory  # noqa: E402
+
+
+def small_log(path, x_mm: float = 20.0):
+    n = 31
+    t = np.linspace(0.0, 0.3, n)
+    u = t / t[-1]
+    s = u * u * (3 - 2 * u)
+    pos = np.stack([x_mm + 30 * s, 40 + 0 * s, 1.0 - 2.0 * s], axis=-1)
+    meta = SampleMeta(sample_id="robot-cli-0", character="一", script="regular", calligrapher="synth-0",
+                      synthetic=True, generator="test")
+    return write_sample(path, Sample(Trajectory(t, pos, np.tile([0, 0, 0, 1.0], (n, 1))), meta,
+                                     image=np.zeros((16, 16), np.float32)))
+
+
+def test_replay_cli_writes_log_and_report(tmp_path, capsys):
+    log = small_log(tmp_path / "in.mcap")
+    out, rep = tmp_path / "executed.mcap", tmp_path / "report.json"
+    assert main(["replay", str(log), "--out", str(out), "--report", str(rep)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    report = json.loads(rep.read_text())
+    assert printed == report
+    assert report["reachability"] == 1.0 and report["tracking"]["position_mm"]["max"] < 1.0
+    ex = read_sample(out)
+    assert ex.meta.generator == "callibench.robot replay"
+    assert ex.meta.synthetic is True and ex.meta.sample_id == "robot-cli-0"
+    assert ex.meta.extra["robot_replay"]["arm"] == "builtin:ur5e-dh"
+    assert ex.image is None
+    assert len(ex.trajectory) == 31
+    assert np.abs(ex.trajectory.pos - read_sample(log).trajectory.pos).max() < 1.0
+
+
+def test_replay_cli_out_of_reach_exits_1(tmp_path, capsys):
+    log = small_log(tmp_path / "far.mcap", x_mm=3000.0)
+    assert main(["replay", str(log)]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert report["reachability"] == 0.0 and report["ik"]["unreachable"]["count"] == 31
+
+
+def test_replay_cli_missing_file_is_a_usage_error(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
+    assert "no such log file" in capsys.readouterr().err

@@ -1,0 +1,71 @@
+"""Rerun recordings: written without a viewer, non-empty, and verified by `rerun rrd verify`."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+
+from callibench.trajectory import Trajectory  # noqa: E402
+from callibench.viz.rerun_log import progress_colors, record_trajectory  # noqa: E402
+
+
+def _rerun_cli() -> str | None:
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else shutil.which("rerun")
+
+
+def _verify(path: Path) -> None:
+    cli = _rerun_cli()
+    if cli is None:
+        return
+    r = subprocess.run([cli, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120,
+                       env={"RERUN_ANALYTICS": "0", "PATH": ""})
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def traj(n: int = 40) -> Trajectory:
+    t = np.linspace(0.0, 0.4, n)
+    return Trajectory(t, np.stack([10 + 50 * t, 30 + 20 * t, -0.5 * t], -1), np.tile([0, 0, 0, 1.0], (n, 1)))
+
+
+def test_progress_colors_run_blue_to_yellow():
+    c = progress_colors(5)
+    assert c.shape == (5, 3) and c.dtype == np.uint8
+    assert c[0, 2] > c[0, 0] and c[-1, 0] > c[-1, 2]
+
+
+def test_recording_written_and_verified(tmp_path):
+    tr = traj()
+    arm = np.random.default_rng(0).uniform(0, 100, (len(tr), 8, 3))
+    out = record_trajectory(tmp_path / "rec.rrd", tr, executed=tr, image=np.zeros((32, 32), np.float32),
+                            arm_t=tr.t, arm_points_mm=arm)
+    assert out.stat().st_size > 1000
+    _verify(out)
+
+
+def test_arm_arrays_must_match(tmp_path):
+    tr = traj()
+    with pytest.raises(ValueError, match="arm_points_mm"):
+        record_trajectory(tmp_path / "bad.rrd", tr, arm_t=tr.t[:3], arm_points_mm=np.zeros((len(tr), 8, 3)))
+
+
+def test_view_cli_with_robot(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    pytest.importorskip("cvxpy")
+    from callibench.cli import main
+    from callibench.data.mcap_io import Sample, SampleMeta, write_sample
+
+    log = write_sample(tmp_path / "s.mcap", Sample(traj(), SampleMeta(sample_id="v0", calligrapher="c", synthetic=True),
+                                                  image=np.zeros((16, 16), np.float32)))
+    out = tmp_path / "v.rrd"
+    assert main(["view", str(log), "--out", str(out), "--robot", "builtin"]) == 0
+    assert "executed, arm" in capsys.readouterr().out
+    assert out.stat().st_size > 1000
+    _verify(out)
