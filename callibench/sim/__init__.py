@@ -10,11 +10,13 @@ Public API::
     res.contours     # (T, 128, 2) mm, NaN off contact
     res.chi          # (T,) contact fraction
     res.n_clamped    # frames whose pose was clamped at the paper
+    width_map("sim")(w_mm)  # width -> tip height z (mm) for the /s protocol ("callirewrite" too)
 
 This package never imports ``callibench.forward``.
 """
 
 from .brush import BrushGeometry, make_brush
+from .calibration import WidthDepthMap, callirewrite_map, fit_width_map, measure_width_depth, width_map
 from .ink import InkAccumulator, polygon_coverage
 from .params import BrushParams
 from .section import footprint_contour
@@ -31,4 +33,9 @@ __all__ = [
     "footprint_contour",
     "InkAccumulator",
     "polygon_coverage",
+    "WidthDepthMap",
+    "width_map",
+    "fit_width_map",
+    "measure_width_depth",
+    "callirewrite_map",
 ]
