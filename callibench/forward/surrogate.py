@@ -226,8 +226,8 @@ def surrogate_loss(
     n_on = on.sum().clamp_min(1)
 
     def s(pred: torch.Tensor, tgt: torch.Tensor, beta: float) -> torch.Tensor:
-        per = Fn.smooth_l1_loss(pred[on], tgt[on], reduction="none", beta=beta)
-        return per.reshape(per.shape[0], -1).sum(-1).sum() / n_on
+        # Sum over components and contact frames, divided by the number of contact frames.
+        return Fn.smooth_l1_loss(pred[on], tgt[on], reduction="sum", beta=beta) / n_on
 
     lF = s(out["F"], target[..., 4:], beta_F)
     lmu = s(out["mu"], target[..., 1:3], beta_mm)

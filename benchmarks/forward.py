@@ -1,0 +1,117 @@
+"""Forward-model speed: the neural surrogate + soft renderer against the particle simulator,
+on the same trajectories, batched the same way, on this CPU.
+
+Per trajectory (wall time of the batch / batch size), both sides at batch B and at batch 1:
+
+* contact states: ``simulate_batch(..., ink=False)`` vs S_psi's forward;
+* states + 256 x 256 ink: ``simulate_batch(..., ink=True)`` vs S_psi + ``render_states``;
+* forward + backward: S_psi + renderer + eq. (6) image loss, backward to the trajectory
+  (positions and quaternions) with the surrogate frozen (the simulator has no backward).
+
+Trajectories are the demo root's train split resampled to T frames (uniform in time),
+cycled up to B. Ratios are simulator time / surrogate time from the same run.
+
+    .venv/bin/python benchmarks/forward.py --batch 32 --frames 384 [--checkpoint DIR] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _timeit(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--frames", type=int, default=384)
+    ap.add_argument("--checkpoint", type=Path, default=Path(__file__).resolve().parents[1] / "callibench/assets/surrogate/small")
+    ap.add_argument("--config", choices=["checkpoint", "small", "paper"], default="checkpoint",
+                    help="time the checkpoint's model or an untrained model of a built-in config")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=1, help="repeats of the surrogate timings (best of)")
+    ap.add_argument("--data", type=Path, default=None, help="dataset root (default: a fresh demo root)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from callibench.canvas import DEFAULT_CANVAS
+    from callibench.data.dataset import CalliTrajDataset
+    from callibench.data.demo import write_demo_root
+    from callibench.forward.raster import image_loss, render_states
+    from callibench.forward.surrogate import CONFIGS, ContactSurrogate, load_checkpoint
+    from callibench.sim import BrushParams, simulate_batch
+
+    root = args.data or write_demo_root(Path(tempfile.mkdtemp()) / "demo")
+    base = [s.trajectory for s in CalliTrajDataset(root, "train")]
+    trajs = [base[i % len(base)].resample_time(n=args.frames) for i in range(args.batch)]
+    if args.config == "checkpoint":
+        model, _ = load_checkpoint(args.checkpoint)
+    else:
+        torch.manual_seed(0)
+        model = ContactSurrogate(CONFIGS[args.config]).eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    canvas = DEFAULT_CANVAS
+    params = BrushParams()
+
+    pos_all = torch.tensor(np.stack([t.pos for t in trajs]), dtype=torch.float32)
+    quat_all = torch.tensor(np.stack([t.quat for t in trajs]), dtype=torch.float32)
+    with torch.no_grad():
+        target = render_states(*[model(pos_all, quat_all)[k] for k in ("c", "mu", "sigma", "F")], canvas)
+    target = (target > 0.5).float().roll(3, dims=-1)  # some ink image to fit against
+
+    rows = {}
+    for B in (args.batch, 1):
+        sl = slice(0, B)
+        pos, quat, tgt = pos_all[sl], quat_all[sl], target[sl]
+
+        def sur_states():
+            with torch.no_grad():
+                model(pos, quat)
+
+        def sur_ink():
+            with torch.no_grad():
+                o = model(pos, quat)
+                render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas)
+
+        def sur_fb():
+            p = pos.clone().requires_grad_()
+            q = quat.clone().requires_grad_()
+            o = model(p, q)
+            ink = render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas)
+            image_loss(ink, tgt)["loss"].backward()
+
+        t_sim_states = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=False), 1)
+        t_sim_ink = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=True), 1)
+        t_s = _timeit(sur_states, args.repeat)
+        t_i = _timeit(sur_ink, args.repeat)
+        t_fb = _timeit(sur_fb, args.repeat)
+        r = {
+            "sim_states_s": t_sim_states / B, "sur_states_s": t_s / B, "ratio_states": t_sim_states / t_s,
+            "sim_ink_s": t_sim_ink / B, "sur_ink_s": t_i / B, "ratio_ink": t_sim_ink / t_i,
+            "sur_fwd_bwd_s": t_fb / B, "ratio_sim_ink_over_sur_fwd_bwd": t_sim_ink / t_fb,
+        }
+        rows[f"batch{B}"] = r
+        print(f"batch {B} x {args.frames} frames, per trajectory (s), torch threads {args.threads}, model {model.config.name}:")
+        print(f"  contact states : simulator {r['sim_states_s']:.4f}  surrogate {r['sur_states_s']:.4f}  ratio {r['ratio_states']:.1f}x")
+        print(f"  states + ink   : simulator {r['sim_ink_s']:.4f}  surrogate+renderer {r['sur_ink_s']:.4f}  ratio {r['ratio_ink']:.1f}x")
+        print(f"  fwd + bwd      : surrogate+renderer+loss {r['sur_fwd_bwd_s']:.4f}  (simulator ink / this = {r['ratio_sim_ink_over_sur_fwd_bwd']:.1f}x)")
+    print(json.dumps(rows, sort_keys=True))
+
+
+if __name__ == "__main__":
+    main()
