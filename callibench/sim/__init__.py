@@ -16,7 +16,6 @@ This package never imports ``callibench.forward``.
 """
 
 from .brush import BrushGeometry, make_brush
-from .calibration import WidthDepthMap, callirewrite_map, fit_width_map, measure_width_depth, width_map
 from .ink import InkAccumulator, polygon_coverage
 from .params import BrushParams
 from .section import footprint_contour
@@ -39,3 +38,13 @@ __all__ = [
     "measure_width_depth",
     "callirewrite_map",
 ]
+
+_CALIBRATION = {"WidthDepthMap", "width_map", "fit_width_map", "measure_width_depth", "callirewrite_map"}
+
+
+def __getattr__(name: str):  # lazy, so `python -m callibench.sim.calibration` runs it only once
+    if name in _CALIBRATION:
+        from . import calibration
+
+        return getattr(calibration, name)
+    raise AttributeError(f"module 'callibench.sim' has no attribute {name!r}")

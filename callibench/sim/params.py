@@ -87,7 +87,7 @@ class BrushParams:
     min_contact_particles: int = 3
     splat_radius_mm: float = 0.12
     close_radius_mm: float = 0.35
-    grid_mm: float = 0.06
+    grid_mm: float = 0.08
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:

@@ -11,6 +11,8 @@ contour, so the result is always one closed curve.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -24,6 +26,7 @@ __all__ = ["footprint_contour"]
 _KEEP_LARGEST_SHARE = 0.95
 
 
+@lru_cache(maxsize=64)
 def _disc(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
@@ -47,9 +50,10 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     W, H = int(ij[:, 0].max()) + margin + 1, int(ij[:, 1].max()) + margin + 1
     occ = np.zeros((H, W), dtype=np.uint8)
     occ[ij[:, 1], ij[:, 0]] = 255
-    occ = cv2.dilate(occ, _disc(r_splat))
+    # Splat then close = dilate by (splat + close) then erode by close: one pass fewer.
+    occ = cv2.dilate(occ, _disc(r_splat + r_close))
     if r_close > 0:
-        occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, _disc(r_close))
+        occ = cv2.erode(occ, _disc(r_close))
     found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pieces = [c.reshape(-1, 2) for c in found if len(c) >= 1]
     areas = np.array([cv2.contourArea(c.reshape(-1, 1, 2)) for c in pieces])
