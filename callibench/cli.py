@@ -22,6 +22,7 @@ COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
     "callibench.data.font_commands",
     "callibench.data.convert_commands",
+    "callibench.data.synth_commands",
     "callibench.robot.commands",
     "callibench.eval_commands",
     "callibench.sim.commands",

@@ -1,0 +1,407 @@
+"""CalliTraj-synth: one sample (plan -> simulate-and-compare passes -> world scan -> log),
+and a whole dataset root, resumable and reproducible from a seed.
+
+Reproducibility: the dataset plan (which calligrapher writes which character) depends only
+on (seed, sample index), and every random step of a sample draws from
+``numpy.random.default_rng([seed, index, ...])``, so sample i is the same bytes whatever N,
+worker count or order it is built in, and a prefix of a larger dataset equals the smaller one.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from ...canvas import DEFAULT_CANVAS, Canvas
+from ...sim import BrushParams, simulate
+from ..mcap_io import Sample, SampleMeta, read_meta, write_sample
+from .calib import Calibration, calibrate
+from .styles import CALLIGRAPHERS, CalligrapherStyle, Habits, calligrapher, draw_habits
+from .world import SUPERSAMPLE, WORLD_BRISTLES, WORLD_PARTICLES, draw_scan_params, render_scan, world_brush
+from .writer import MAX_DEPTH_MM, PHASE_DRAW, CharacterPlan, StrokeGeometry, centerline_strokes, plan_character
+
+__all__ = [
+    "GENERATOR_NAME",
+    "GENERATOR_VERSION",
+    "GENERATOR",
+    "DATASET_LABEL",
+    "SynthConfig",
+    "SampleSpec",
+    "plan_dataset",
+    "candidate_characters",
+    "stroke_count",
+    "write_character",
+    "measure_widths",
+    "synth_sample",
+    "build_dataset",
+]
+
+GENERATOR_NAME = "callibench.synth"
+GENERATOR_VERSION = "1.0"
+GENERATOR = f"{GENERATOR_NAME} {GENERATOR_VERSION}"
+DATASET_LABEL = "CalliTraj-synth"
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Settings of a CalliTraj-synth build.
+
+    Attributes:
+        seed: master seed of the dataset.
+        rate_hz: motion-capture rate of the trajectories, Hz (100-240 for real rigs).
+        passes: simulate-and-compare depth/tip corrections before the final render.
+        gain: step size of each correction (1 = a full Newton step on the calibration slope).
+        world_bristles, world_particles: world-brush resolution.
+        canvas: the character cell.
+        max_strokes: characters with more strokes are not drawn into the dataset plan
+            (keeps the per-character cost bounded).
+    """
+
+    seed: int = 0
+    rate_hz: float = 120.0
+    passes: int = 1
+    gain: float = 0.8
+    world_bristles: int = WORLD_BRISTLES
+    world_particles: int = WORLD_PARTICLES
+    canvas: Canvas = DEFAULT_CANVAS
+    max_strokes: int = 16
+
+    def __post_init__(self) -> None:
+        if not 100.0 <= self.rate_hz <= 240.0:
+            raise ValueError(f"rate_hz must be a motion-capture rate in [100, 240] Hz, got {self.rate_hz}")
+        if self.passes < 0:
+            raise ValueError(f"passes must be >= 0, got {self.passes}")
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """One planned sample: index in the dataset, writer, character and id."""
+
+    index: int
+    calligrapher: str
+    char: str
+
+    @property
+    def sample_id(self) -> str:
+        return f"{self.calligrapher}-{self.index:05d}-{ord(self.char):05x}"
+
+    def path(self, root: Path) -> Path:
+        return Path(root) / "logs" / self.calligrapher / f"{self.sample_id}.mcap"
+
+
+def candidate_characters(data: str | os.PathLike[str] | None = None) -> list[str]:
+    """Characters CalliTraj-synth draws from: the stroke data's GB2312 level-1 characters
+    minus every character of the built script test sets (so synthetic training data never
+    contains a test character), sorted by code point."""
+    from ..fontdata import test_characters
+    from ..fontdata.sets import candidate_chars
+
+    held_out = test_characters(data)
+    return [c for c in candidate_chars(data) if c not in held_out]
+
+
+def stroke_count(char: str, data: str | os.PathLike[str] | None = None) -> int:
+    """Number of strokes of ``char`` in the stroke data."""
+    from ..fontdata.strokes import stroke_outlines_mm
+
+    return len(stroke_outlines_mm(char, DEFAULT_CANVAS, data)[1])
+
+
+def plan_dataset(
+    n: int,
+    seed: int,
+    chars: Sequence[str],
+    writers: Sequence[CalligrapherStyle] = CALLIGRAPHERS,
+    *,
+    max_strokes: int | None = None,
+    strokes_of: Callable[[str], int] | None = None,
+) -> list[SampleSpec]:
+    """The first ``n`` samples of the seed's plan.
+
+    Characters are walked in a seeded shuffle of ``chars``; with ``max_strokes`` set,
+    characters with more strokes (``strokes_of(char)``) are skipped. Each character is
+    written twice, by two different calligraphers, so that styles can be compared on the
+    same character: samples 2j and 2j+1 write the j-th character, and writer indices rotate
+    so every writer gets about n / len(writers) samples. The plan for n is a prefix of the
+    plan for any larger n.
+    """
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    if not chars:
+        raise ValueError("no candidate characters; run `callibench data prepare` first")
+    order = np.random.default_rng([seed, 0xC4A2]).permutation(len(chars))
+    picked: list[str] = []
+    for i in order:
+        if len(picked) * 2 >= n:
+            break
+        c = chars[int(i)]
+        if max_strokes is not None and strokes_of is not None and strokes_of(c) > max_strokes:
+            continue
+        picked.append(c)
+    if not picked:
+        raise ValueError(f"no candidate character has at most {max_strokes} strokes")
+    C = len(writers)
+    specs = []
+    for i in range(n):
+        j = i // 2
+        w = (3 * j) % C if i % 2 == 0 else (3 * j + 1 + (j % (C - 1))) % C
+        specs.append(SampleSpec(i, writers[w].name, picked[j % len(picked)]))
+    return specs
+
+
+def _normal(h: np.ndarray) -> np.ndarray:
+    return np.stack([-np.sin(h), np.cos(h)], axis=-1)
+
+
+def measure_widths(plan: CharacterPlan, contours: np.ndarray, in_contact: np.ndarray, strokes: list[StrokeGeometry]) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, np.ndarray]]:
+    """Per stroke and node, the simulated footprint width across the motion (N_k,) mm and
+    the footprint centroid's offset from the median across the motion (N_k, 2) mm, from a
+    simulation's (T, 128, 2) contours; nodes no frame covered are interpolated along s.
+
+    Also returns per-frame arrays for drawing frames in contact: "frame", "width", "target".
+    """
+    draw = (plan.phase == PHASE_DRAW) & in_contact & np.all(np.isfinite(contours[:, :, 0]), axis=1)
+    frames = np.flatnonzero(draw)
+    nrm = _normal(plan.heading[frames])
+    c = contours[frames]
+    proj = np.einsum("tpi,ti->tp", c, nrm)
+    width = proj.max(axis=1) - proj.min(axis=1)
+    cen = c.mean(axis=1)
+    resid = np.einsum("ti,ti->t", plan.median_xy[frames] - cen, nrm)[:, None] * nrm
+    widths, resids, targets = [], [], np.zeros(len(frames))
+    for k, st in enumerate(strokes):
+        sel = plan.stroke[frames] == k
+        N = len(st.s)
+        if not np.any(sel):
+            widths.append(np.full(N, np.nan))
+            resids.append(np.zeros((N, 2)))
+            continue
+        idx = np.clip(np.round(np.interp(plan.s_mm[frames[sel]], st.s, np.arange(N))).astype(int), 0, N - 1)
+        targets[sel] = st.width[idx]
+        cnt = np.bincount(idx, minlength=N)
+        have = cnt > 0
+        w = np.bincount(idx, weights=width[sel], minlength=N)
+        rx = np.bincount(idx, weights=resid[sel, 0], minlength=N)
+        ry = np.bincount(idx, weights=resid[sel, 1], minlength=N)
+        w, rx, ry = (np.interp(st.s, st.s[have], a[have] / cnt[have]) for a in (w, rx, ry))
+        # The footprint is several mm long, so per-node noise is smoothed over ~1 mm.
+        widths.append(gaussian_filter1d(w, 4.0, mode="nearest"))
+        resids.append(np.stack([gaussian_filter1d(rx, 4.0, mode="nearest"), gaussian_filter1d(ry, 4.0, mode="nearest")], -1))
+    return widths, resids, {"frame": frames, "width": width, "target": targets}
+
+
+def write_character(
+    strokes: list[StrokeGeometry],
+    habits: Habits,
+    brush: BrushParams,
+    calib: Calibration,
+    *,
+    rate_hz: float = 120.0,
+    passes: int = 1,
+    gain: float = 0.8,
+    stroke_tilt: np.ndarray | None = None,
+    stroke_azimuth: np.ndarray | None = None,
+    canvas: Canvas = DEFAULT_CANVAS,
+    brush_seed: int = 0,
+    ink: bool = True,
+) -> tuple[CharacterPlan, Any, dict[str, Any]]:
+    """Plan a character, correct depths and tip placement with ``passes`` simulate-and-compare
+    passes on ``brush``, and simulate the final plan (ink on ``canvas`` when ``ink``).
+
+    Returns (plan, final SimResult, stats) with stats: "width_mae_mm", "width_rel_err" (mean
+    |w_sim - w_target| / w_target over drawing frames in contact), "tip_median_mm" (mean
+    distance of the tip from its stroke's median over drawing frames), "passes_width_mae_mm"
+    (the width error after each simulation).
+    """
+    depths = [calib.depth_for_width(st.width) for st in strokes]
+    corr = [np.zeros((len(st.s), 2)) for st in strokes]
+    history = []
+    res = plan = None
+    for p in range(passes + 1):
+        plan = plan_character(strokes, habits, calib, depths, tip_corrections=corr, stroke_tilt=stroke_tilt,
+                              stroke_azimuth=stroke_azimuth, rate_hz=rate_hz)
+        last = p == passes
+        res = simulate(plan.trajectory, brush, canvas, seed=brush_seed, ink=ink and last)
+        w_sim, resid, per = measure_widths(plan, res.contours, res.in_contact, strokes)
+        err = np.abs(per["width"] - per["target"])
+        history.append(float(err.mean()) if len(err) else math.nan)
+        if last:
+            break
+        for k, st in enumerate(strokes):
+            if not np.all(np.isfinite(w_sim[k])):
+                continue
+            step = gain * (st.width - w_sim[k]) / calib.slope(depths[k])
+            depths[k] = np.clip(depths[k] + step, 0.15, MAX_DEPTH_MM)
+            corr[k] = np.clip(corr[k] + gain * resid[k], -3.0, 3.0)
+    assert plan is not None and res is not None
+    draw = plan.stroke >= 0
+    dev = []
+    for k, st in enumerate(strokes):
+        sel = plan.stroke == k
+        if np.any(sel):
+            tip = plan.trajectory.pos[sel, :2]
+            d = np.linalg.norm(tip[:, None, :] - st.xy[None, :, :], axis=-1).min(axis=1)
+            dev.append(d)
+    dev_all = np.concatenate(dev) if dev else np.zeros(0)
+    stats = {
+        "width_mae_mm": history[-1],
+        "width_rel_err": float(np.mean(err / np.maximum(per["target"], 1e-6))) if len(err) else math.nan,
+        "passes_width_mae_mm": history,
+        "tip_median_mm": float(dev_all.mean()) if len(dev_all) else 0.0,
+        "tip_median_max_mm": float(dev_all.max()) if len(dev_all) else 0.0,
+        "draw_frames": int(draw.sum()),
+    }
+    return plan, res, stats
+
+
+def _stroke_jitter(style: CalligrapherStyle, habits: Habits, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Per-stroke tilt and lean azimuth (rad): the character's habit plus a third of the
+    style's spread, so strokes of one character differ a little."""
+    tilt = habits.tilt + math.radians(style.tilt_deg.sd / 3.0) * rng.standard_normal(n)
+    az = habits.tilt_azimuth + math.radians(style.tilt_azimuth_deg.sd / 3.0) * rng.standard_normal(n)
+    return np.clip(tilt, 0.0, math.radians(40.0)), az
+
+
+def _calibration_for(style: CalligrapherStyle, brush: BrushParams, cfg: SynthConfig) -> Calibration:
+    # One calibration per writer and brush at the writer's mean tilt; the lean offset is
+    # rescaled per frame by tan(tilt) (Calibration.offset), so it need not be re-measured.
+    return calibrate(brush, math.radians(style.tilt_deg.mean), 0, cfg.rate_hz)
+
+
+def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str | os.PathLike[str] | None = None,
+                 *, font_char: Any = None) -> tuple[Sample, dict[str, Any]]:
+    """Generate sample ``spec``: trajectory, world scan and metadata. Returns (Sample, stats).
+
+    ``font_char`` may pass a preloaded FontCharacter (else it is loaded from the stroke data).
+    """
+    from ..fontdata import load_character
+
+    style = calligrapher(spec.calligrapher)
+    fc = font_char if font_char is not None else load_character(spec.char, cfg.canvas, data)
+    rng = np.random.default_rng([cfg.seed, spec.index, 0x57])
+    habits = draw_habits(style, rng)
+    strokes = centerline_strokes(fc.centerline, habits)
+    tilt, az = _stroke_jitter(style, habits, len(strokes), rng)
+    brush = world_brush(style, cfg.seed, n_bristles=cfg.world_bristles, n_particles=cfg.world_particles)
+    calib = _calibration_for(style, brush, cfg)
+    hi = Canvas(cfg.canvas.size_mm, cfg.canvas.px * SUPERSAMPLE)
+    brush_seed = int(zlib.crc32(f"{cfg.seed}/{style.name}".encode()))
+    plan, res, stats = write_character(
+        strokes, habits, brush, calib, rate_hz=cfg.rate_hz, passes=cfg.passes, gain=cfg.gain,
+        stroke_tilt=tilt, stroke_azimuth=az, canvas=hi, brush_seed=brush_seed,
+    )
+    scan_p = draw_scan_params(rng)
+    scan = render_scan(res.ink, cfg.canvas, scan_p, rng)
+    stats["iou"] = _iou(scan, fc.ink)
+    traj = plan.trajectory
+    traj.contact = res.in_contact.copy()  # the world brush's own contact, as a sensor would see it
+    extra = {
+        "dataset": DATASET_LABEL,
+        "generator_version": GENERATOR_VERSION,
+        "seed": cfg.seed,
+        "sample_index": spec.index,
+        "rate_hz": cfg.rate_hz,
+        "habits": habits.to_dict(),
+        "segments": plan.segments,
+        "air_peaks_mm": [round(float(x), 4) for x in plan.air_peaks_mm],
+        "scan": scan_p.to_dict(),
+        "world_brush_seed": brush_seed,
+        "stats": {k: (round(v, 5) if isinstance(v, float) else v) for k, v in stats.items() if k != "passes_width_mae_mm"},
+        "passes_width_mae_mm": [round(v, 5) for v in stats["passes_width_mae_mm"]],
+    }
+    meta = SampleMeta(
+        sample_id=spec.sample_id,
+        character=spec.char,
+        script=style.script,
+        calligrapher=style.name,
+        synthetic=True,
+        brush=brush.to_dict(),
+        canvas=cfg.canvas,
+        n_segments=plan.n_segments,
+        generator=GENERATOR,
+        extra=extra,
+    )
+    return Sample(trajectory=traj, meta=meta, image=scan), stats
+
+
+def _iou(scan: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
+    a, b = scan >= threshold, mask >= threshold
+    u = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / u) if u else 1.0
+
+
+def _is_done(path: Path) -> bool:
+    """A log counts as written when it exists and its metadata reads as CalliTraj-synth
+    (writes are atomic, so a file under the final name is complete)."""
+    if not path.is_file():
+        return False
+    try:
+        meta = read_meta(path)
+    except (ValueError, OSError):
+        return False
+    return meta.synthetic and meta.generator == GENERATOR
+
+
+def _work(args: tuple[SampleSpec, SynthConfig, str, str | None]) -> tuple[str, dict[str, Any]]:
+    spec, cfg, root, data = args
+    sample, stats = synth_sample(spec, cfg, data)
+    write_sample(spec.path(Path(root)), sample)
+    return spec.sample_id, stats
+
+
+def build_dataset(
+    root: str | os.PathLike[str],
+    n: int,
+    cfg: SynthConfig = SynthConfig(),
+    *,
+    workers: int = 1,
+    data: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    specs: Iterable[SampleSpec] | None = None,
+) -> dict[str, Any]:
+    """Write the first ``n`` CalliTraj-synth samples under ``root/logs`` (skipping those
+    already written), then index.csv and splits.json (seeded by ``cfg.seed``).
+
+    Returns {"written": ids written now, "skipped": count, "stats": {id: stats}}.
+    """
+    from ..dataset import write_dataset_tables
+
+    root = Path(root)
+    if specs is None:
+        specs = plan_dataset(n, cfg.seed, candidate_characters(data), max_strokes=cfg.max_strokes,
+                             strokes_of=lambda c: stroke_count(c, data))
+    specs = list(specs)
+    todo = [s for s in specs if not _is_done(s.path(root))]
+    stats: dict[str, Any] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="char", desc=DATASET_LABEL)
+    jobs = [(s, cfg, str(root), None if data is None else str(data)) for s in todo]
+    if workers <= 1 or len(jobs) <= 1:
+        for j in jobs:
+            sid, st = _work(j)
+            stats[sid] = st
+            if bar:
+                bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for sid, st in pool.imap_unordered(_work, jobs):
+                stats[sid] = st
+                if bar:
+                    bar.update(1)
+    if bar:
+        bar.close()
+    if specs:
+        write_dataset_tables(root, seed=cfg.seed)
+    return {"written": sorted(stats), "skipped": len(specs) - len(todo), "stats": stats}

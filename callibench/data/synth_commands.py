@@ -1,0 +1,50 @@
+"""`callibench data synth`: build a CalliTraj-synth dataset root (registered by cli.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def register(groups: dict[str, argparse._SubParsersAction]) -> None:
+    """Add ``data synth`` to the ``data`` group."""
+    p = groups["data"].add_parser(
+        "synth",
+        help="generate CalliTraj-synth: synthetic calligraphers writing 6-DoF trajectories, with world-brush scans",
+        description="Generate a CalliTraj-synth dataset root: N characters written by the synthetic "
+        "calligraphers (Regular and Running), each a CalliTraj MCAP log with the 6-DoF trajectory and a "
+        "scan rendered by the calligrapher's world brush, plus index.csv and calligrapher-disjoint "
+        "splits.json with the `collected` split. Resumable: logs already written are skipped. "
+        "Same --seed, same bytes. Needs the stroke data (`callibench data prepare`).",
+    )
+    p.add_argument("--n", type=int, required=True, help="number of characters (samples) to write")
+    p.add_argument("--out", type=Path, required=True, help="dataset root to write (logs/<calligrapher>/<sample>.mcap)")
+    p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument("--rate", type=float, default=120.0, help="motion-capture rate in Hz, 100-240 (default 120)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--passes", type=int, default=1, help="simulate-and-compare correction passes per character (default 1)")
+    p.add_argument("--data", type=Path, default=None, help="data directory with the stroke data (default: the callibench data dir)")
+    p.add_argument("--stats", type=Path, default=None, help="also write per-sample stats of this run as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_synth)
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from .synth import SynthConfig, build_dataset
+
+    if args.n < 1:
+        raise ValueError(f"--n must be >= 1, got {args.n}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    cfg = SynthConfig(seed=args.seed, rate_hz=args.rate, passes=args.passes)
+    t0 = time.perf_counter()
+    out = build_dataset(args.out, args.n, cfg, workers=args.workers, data=args.data, progress=not args.no_progress)
+    dt = time.perf_counter() - t0
+    n_new = len(out["written"])
+    per = f", {dt / n_new:.1f} s per character" if n_new else ""
+    print(f"CalliTraj-synth: {n_new} written, {out['skipped']} already there, {dt:.0f} s{per} -> {args.out}")
+    if args.stats is not None:
+        args.stats.write_text(json.dumps(out["stats"], indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    return 0
