@@ -164,3 +164,15 @@ def test_cli_simulate_writes_png(tmp_path) -> None:
     assert np.array_equal(im, np.round((1 - direct) * 255).astype(np.uint8))
     assert np.load(states)["states"].shape == (80, 68)
     assert main(["simulate", str(tmp_path / "missing.mcap"), "--out", str(out)]) == 2
+
+
+def test_sim_never_imports_forward() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, callibench.sim, callibench.sim.calibration, callibench.sim.commands, callibench.contact; "
+        "print(any(m.startswith('callibench.forward') for m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"
