@@ -134,17 +134,12 @@ def test_boundary_weights_and_loss_values():
 
 def test_matches_simulator_ink():
     from callibench.sim import BrushParams, simulate
-    from callibench.trajectory import Trajectory
+    from callibench.data.demo import demo_sample
 
     cv = Canvas(80.0, 256)
-    T = 40
-    t = np.arange(T) / 120.0
-    x = np.linspace(30, 50, T)
-    z = np.concatenate([np.linspace(1, -3, 8), np.full(T - 16, -3.0), np.linspace(-3, 1, 8)])
-    pos = np.stack([x, np.full(T, 40.0), z], axis=-1)
-    quat = np.tile([0.0, 0.0, 0.0, 1.0], (T, 1))
-    prm = BrushParams(n_bristles=150, n_particles=20, n_kinematic=3)
-    res = simulate(Trajectory(t, pos, quat), prm, cv, 0)
+    prm = BrushParams()
+    traj = demo_sample("一", "demo-a", cv).trajectory
+    res = simulate(traj, prm, cv, 0)
     st = res.contact
     assert st.c.sum() > 10
     # The simulator's own footprint polygons through the soft rasterizer ...
@@ -153,6 +148,7 @@ def test_matches_simulator_ink():
     dec = render_states(torch.tensor(st.c)[None], torch.tensor(st.mu)[None], torch.tensor(st.sigma)[None],
                         torch.tensor(st.F)[None], cv).numpy()[0]
     b = res.ink >= 0.5
-    for ink, floor in ((raw, 0.95), (dec, 0.9)):
+    # Measured 0.99 for both on demo characters; the floor leaves room for simulator changes.
+    for ink, floor in ((raw, 0.97), (dec, 0.97)):
         a = ink >= 0.5
         assert (a & b).sum() / (a | b).sum() > floor
