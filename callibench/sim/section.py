@@ -37,19 +37,23 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     xy = np.asarray(xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
         raise ValueError(f"contact particles must have shape (n, 2) with n >= 1, got {xy.shape}")
+    # Component-major copy: min/max along contiguous rows is several times faster than
+    # along axis 0 of an (n, 2) array.
+    c = np.ascontiguousarray(xy.T)  # (2, n)
+    lo = c.min(axis=1)
+    hi = c.max(axis=1)
     h = float(params.grid_mm)
     close_mm = max(params.close_radius_mm, 0.6 * params.segment_mm)
     # A coarser grid for very large footprints keeps the morphology cost bounded.
-    extent = float(np.max(xy.max(axis=0) - xy.min(axis=0)))
-    h = max(h, extent / 400.0)
+    h = max(h, float(np.max(hi - lo)) / 400.0)
     r_splat = max(1, int(round(params.splat_radius_mm / h)))
     r_close = int(round(close_mm / h))
     margin = r_splat + r_close + 2
-    lo = xy.min(axis=0)
-    ij = np.floor((xy - lo) / h).astype(np.int64) + margin
-    W, H = int(ij[:, 0].max()) + margin + 1, int(ij[:, 1].max()) + margin + 1
+    ij = ((c - lo[:, None]) * (1.0 / h)).astype(np.int64) + margin  # floor: offsets are >= 0
+    W = int(np.floor((hi[0] - lo[0]) / h)) + 2 * margin + 2
+    H = int(np.floor((hi[1] - lo[1]) / h)) + 2 * margin + 2
     occ = np.zeros((H, W), dtype=np.uint8)
-    occ[ij[:, 1], ij[:, 0]] = 255
+    occ[ij[1], ij[0]] = 255
     # Splat then close = dilate by (splat + close) then erode by close: one pass fewer.
     occ = cv2.dilate(occ, _disc(r_splat + r_close))
     if r_close > 0:
