@@ -176,3 +176,19 @@ def test_sim_never_imports_forward() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
+
+
+def test_random_poses_never_crash_or_explode() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    for k in range(8):
+        T = 40
+        pos = np.cumsum(rng.normal(0, 2.0, (T, 3)), 0) + [40, 40, 0]
+        pos[:, 2] = rng.uniform(-20, 5, T) if k % 2 else pos[:, 2] - pos[:, 2].mean()
+        q = Rotation.random(T, random_state=k).as_quat() if k % 3 == 0 else np.tile(Rotation.from_rotvec(rng.normal(0, 0.8, 3)).as_quat(), (T, 1))
+        r = simulate(_traj(pos, q), SMALL, seed=k)
+        X = r.final_particles
+        assert np.all(np.isfinite(X)) and X[..., 2].min() >= 0.0
+        assert np.abs(X - r.pos[-1]).max() < 2 * SMALL.length_mm
+        assert np.all(np.isfinite(r.contours[r.in_contact])) and np.all(np.isfinite(r.ink))
