@@ -78,7 +78,7 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
     log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
         f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")
     model, rows = train_surrogate(data, config, settings, val=val, log=log)
-    extra = {"data_root": str(root), "command": "callibench train surrogate " + " ".join(sys.argv[3:])}
+    extra = {"data_root": str(root), "command": "callibench train surrogate " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "callibench train surrogate"}
     if args.eval_split:
         rep = fidelity_report(model, str(root), args.eval_split, seed=args.seed)
         summary = {k: rep[k] for k in ("split", "n", "mean") if k in rep}
