@@ -18,6 +18,7 @@ from .build import (
     SynthConfig,
     build_dataset,
     candidate_characters,
+    distance_to_polyline,
     measure_widths,
     plan_dataset,
     synth_sample,
@@ -31,7 +32,7 @@ from .writer import CharacterPlan, StrokeGeometry, centerline_strokes, detect_co
 
 __all__ = [
     "DATASET_LABEL", "GENERATOR", "GENERATOR_VERSION", "SampleSpec", "SynthConfig", "build_dataset",
-    "candidate_characters", "measure_widths", "plan_dataset", "synth_sample", "write_character",
+    "candidate_characters", "distance_to_polyline", "measure_widths", "plan_dataset", "synth_sample", "write_character",
     "Calibration", "calibrate", "lean_quat",
     "CALLIGRAPHERS", "CalligrapherStyle", "Dist", "Habits", "calligrapher", "draw_habits",
     "ScanParams", "draw_scan_params", "render_scan", "world_brush",

@@ -37,6 +37,7 @@ __all__ = [
     "plan_dataset",
     "candidate_characters",
     "stroke_count",
+    "distance_to_polyline",
     "write_character",
     "measure_widths",
     "synth_sample",
@@ -156,6 +157,18 @@ def plan_dataset(
     return specs
 
 
+def distance_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Euclidean distance (P,) mm from each point (P, 2) to the nearest point of the
+    polyline (N, 2) (segments, not just vertices)."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ni,ni->n", ab, ab), 1e-18)
+    ap = points[:, None, :] - a[None]
+    u = np.clip(np.einsum("pni,ni->pn", ap, ab) / L2, 0.0, 1.0)
+    near = a[None] + u[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - near, axis=-1).min(axis=1)
+
+
 def _normal(h: np.ndarray) -> np.ndarray:
     return np.stack([-np.sin(h), np.cos(h)], axis=-1)
 
@@ -247,8 +260,7 @@ def write_character(
         sel = plan.stroke == k
         if np.any(sel):
             tip = plan.trajectory.pos[sel, :2]
-            d = np.linalg.norm(tip[:, None, :] - st.xy[None, :, :], axis=-1).min(axis=1)
-            dev.append(d)
+            dev.append(distance_to_polyline(tip, st.xy))
     dev_all = np.concatenate(dev) if dev else np.zeros(0)
     stats = {
         "width_mae_mm": history[-1],

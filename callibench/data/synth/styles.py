@@ -253,8 +253,8 @@ CALLIGRAPHERS: tuple[CalligrapherStyle, ...] = (
              join=20.0, air=10.0, scale=1.06, link=0.6),
     _running("synth-run05", tilt=16.0, az=-25.0, follow=0.7, twist=0.8, weight=0.92, speed=110.0,
              join=16.0, air=7.0, scale=0.94, link=0.4),
-    _running("synth-run06", tilt=12.0, az=-55.0, follow=0.35, twist=0.4, weight=1.0, speed=85.0,
-             join=22.0, air=8.5, scale=1.0),
+    _running("synth-run06", tilt=5.0, az=-55.0, follow=0.35, twist=0.4, weight=1.0, speed=55.0,
+             join=22.0, air=11.5, scale=1.0),
 )
 
 _BY_NAME = {c.name: c for c in CALLIGRAPHERS}
