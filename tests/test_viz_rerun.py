@@ -69,3 +69,46 @@ def test_view_cli_with_robot(tmp_path, capsys):
     assert "executed, arm" in capsys.readouterr().out
     assert out.stat().st_size > 1000
     _verify(out)
+
+
+def test_recording_with_prediction_and_footprints_verified(tmp_path):
+    from callibench.trajectory import Centerline
+    from callibench.viz.rerun_log import Footprints
+
+    tr = traj()
+    ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 16)), np.sin(np.linspace(0, 2 * np.pi, 16))], -1)
+    contours = np.full((len(tr), 16, 2), np.nan)
+    contours[5:30] = tr.pos[5:30, None, :2] + ring  # in contact on frames 5..29, then cleared
+    cl = Centerline([np.array([[10.0, 30.0], [30.0, 40.0]])], [np.array([1.0, 2.0])])
+    for pred in (cl, tr):
+        out = record_trajectory(tmp_path / f"p_{type(pred).__name__}.rrd", tr, image=np.zeros((32, 32), np.float32),
+                                prediction=pred, prediction_image=np.ones((32, 32), np.float32),
+                                footprints=[Footprints("target", tr.t, contours)])
+        assert out.stat().st_size > 1000
+        _verify(out)
+    with pytest.raises(ValueError, match="footprint"):
+        record_trajectory(tmp_path / "bad.rrd", tr, footprints=[Footprints("target", tr.t[:3], contours)])
+
+
+def test_view_cli_sample_of_a_split_with_saved_prediction(tmp_path, capsys):
+    from callibench.cli import main
+    from callibench.data.dataset import INDEX_NAME, SPLITS_NAME, build_index
+    from callibench.data.mcap_io import Sample, SampleMeta, write_sample
+    from callibench.evaluate import save_prediction
+
+    root = tmp_path / "root"
+    tr = traj()
+    tr = Trajectory(tr.t, tr.pos - [0, 0, 1.0], tr.quat)  # below the paper: footprints on every frame
+    write_sample(root / "logs" / "c" / "v0.mcap", Sample(tr, SampleMeta(sample_id="v0", calligrapher="c", synthetic=True),
+                                                        image=np.zeros((16, 16), np.float32)))
+    (root / INDEX_NAME).write_text(build_index(root).to_csv(index=False))
+    (root / SPLITS_NAME).write_text('{"version": 1, "seed": 0, "splits": {"collected": ["v0"]}}')
+    preds = tmp_path / "preds"
+    preds.mkdir()
+    save_prediction(preds / "v0.npz", tr, np.zeros((16, 16), np.float32))
+    out = tmp_path / "s.rrd"
+    assert main(["view", "v0", "--split", "collected", "--data", str(root), "--prediction", str(preds),
+                 "--footprints", "--footprint-every", "4", "--out", str(out)]) == 0
+    assert "prediction, footprints" in capsys.readouterr().out
+    _verify(out)
+    assert main(["view", "v9", "--split", "collected", "--data", str(root), "--out", str(out)]) == 2

@@ -1,12 +1,24 @@
-"""`callibench replay LOG.mcap` and `callibench view LOG.mcap` (registered by cli.py)."""
+"""`callibench replay` and `callibench view` (registered by cli.py).
+
+``replay`` has two forms:
+
+* ``callibench replay LOG.mcap``: replay one log's trajectory and print the report;
+* ``callibench replay --method M --split S``: Table IV rows (protocol ``robot``) of a method on a
+  split (:func:`callibench.robot.replay_eval.replay_evaluate`).
+
+``view`` writes a rerun recording of a log or of a split's sample, optionally with a saved
+prediction beside the reference, the simulator's contact footprints and the arm's replay.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 ROBOT_HELP = "arm: 'builtin' (UR5e from its DH table, offline) or 'menagerie:NAME' with $MENAGERIE_ROOT set"
+DEFAULT_RUNS = "runs"
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
@@ -14,21 +26,50 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     root = groups["root"]
     p = root.add_parser(
         "replay",
-        help="replay a CalliTraj log on a simulated arm (IK + MuJoCo); prints the report (mm, degrees, s)",
-        description="Differential IK (convex QP, joint and speed limits) and MuJoCo execution of a log's "
-        "trajectory. Exit status 0 when every control step was tracked within tolerance, 1 otherwise.",
+        help="replay a CalliTraj log, or a method's outputs on a split, on a simulated arm (IK + MuJoCo)",
+        description="Differential IK (convex QP, joint and speed limits) and MuJoCo execution. "
+        "`replay LOG.mcap` prints the report (mm, degrees, s) and exits 0 when every control step was "
+        "tracked within tolerance, 1 otherwise. `replay --method M --split S` runs the method on the "
+        "split's Table IV subset, replays each output, renders what the arm executed through /s and "
+        "appends result rows with protocol 'robot' to a JSONL file (a rerun resumes).",
     )
-    p.add_argument("log", type=Path, help="CalliTraj .mcap log")
+    p.add_argument("log", type=Path, nargs="?", default=None, help="CalliTraj .mcap log (first form)")
+    p.add_argument("--method", default=None, help="registered method name (second form; see `callibench methods`)")
+    p.add_argument("--split", default=None, help="with --method: train|val|test|collected, "
+                   "regular|running|cursive|clerical, or a folder of PNG/JPEG images")
+    p.add_argument("--data", default=None, help="with --method: dataset root (default: the built-in data) or font data dir")
+    p.add_argument("--subset", default="default", choices=("default", "all"),
+                   help="with --method: 'default' = the first 20 samples of the split (Table IV), or 'all'")
+    p.add_argument("--limit", type=int, default=None, help="with --method: stop after the first N samples of the subset")
+    p.add_argument("--seed", type=int, default=0, help="with --method: simulator seed of the /s renders")
+    p.add_argument("--device", default="cpu", help="with --method: passed to the method's setup()")
+    p.add_argument("--quiet", action="store_true", help="with --method: no progress bar")
     p.add_argument("--robot", default="builtin", help=ROBOT_HELP)
-    p.add_argument("--out", type=Path, default=None, help="write the executed trajectory as a CalliTraj log here")
-    p.add_argument("--report", type=Path, default=None, help="write the report as JSON here")
+    p.add_argument("--out", type=Path, default=None,
+                   help="LOG form: write the executed trajectory as a CalliTraj log here. --method form: "
+                   f"results .jsonl file or a folder for an automatically named one (default: {DEFAULT_RUNS}/)")
+    p.add_argument("--report", type=Path, default=None, help="LOG form: write the report as JSON here")
     p.add_argument("--control-rate", type=float, default=100.0, help="IK / servo set-point rate, Hz (default 100)")
     p.add_argument("--physics-rate", type=float, default=1000.0, help="MuJoCo rate, Hz (default 1000)")
     p.set_defaults(func=cmd_replay)
 
-    p = root.add_parser("view", help="write a rerun recording (.rrd) of a log: tip path, brush poses, ink, optional arm replay")
-    p.add_argument("log", type=Path, help="CalliTraj .mcap log")
+    p = root.add_parser(
+        "view",
+        help="write a rerun recording (.rrd): tip path, brush poses, ink, a saved prediction, footprints, arm replay",
+        description="Write a rerun recording of a log (LOG.mcap) or of a split's sample (SAMPLE_ID --split S). "
+        "No viewer is needed; open the file with `rerun FILE.rrd`.",
+    )
+    p.add_argument("log", help="CalliTraj .mcap log, or a sample id of --split")
+    p.add_argument("--split", default=None, help="the split SAMPLE_ID belongs to (see `callibench evaluate --help`)")
+    p.add_argument("--data", default=None, help="dataset root of --split (default: the built-in data) or font data dir")
     p.add_argument("--out", type=Path, required=True, help="the .rrd file to write")
+    p.add_argument("--prediction", type=Path, default=None,
+                   help="a saved prediction (.npz of evaluate's or replay's predictions folder), or that folder "
+                   "(then <folder>/<sample id>.npz), drawn beside the reference with its stored render")
+    p.add_argument("--footprints", action="store_true",
+                   help="also simulate the reference (and a 6-DoF prediction / the executed trajectory) through /s "
+                   "and draw the contact footprint of every frame")
+    p.add_argument("--footprint-every", type=int, default=1, help="draw every N-th footprint frame (default 1)")
     p.add_argument("--executed", type=Path, default=None, help="also draw this log (e.g. the --out of replay)")
     p.add_argument("--robot", default=None, help="also replay on this arm and draw it: " + ROBOT_HELP)
     p.set_defaults(func=cmd_view)
@@ -49,6 +90,47 @@ def _replay(log: Path, robot: str, control_rate: float = 100.0, physics_rate: fl
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    """Dispatch the two forms of ``callibench replay``."""
+    from ..errors import CliError
+
+    if (args.log is None) == (args.method is None):
+        raise CliError("give either a LOG.mcap or --method NAME --split SPLIT")
+    if args.method is not None:
+        if args.split is None:
+            raise CliError("--method needs --split")
+        if args.report is not None:
+            raise CliError("--report applies to the LOG.mcap form; with --method the reports go beside the rows")
+        return _cmd_replay_method(args)
+    given = [f for f in ("split", "data", "limit") if getattr(args, f) is not None]
+    if given:
+        raise CliError(f"--{given[0]} applies to the --method form only")
+    return _cmd_replay_log(args)
+
+
+def _cmd_replay_method(args: argparse.Namespace) -> int:
+    from ..evaluate import load_split, summarize_rows
+    from ..methods import get_method
+    from .execute import ExecParams
+    from .ik import IKParams
+    from .replay_eval import RobotProtocol, replay_evaluate, robot_result_filename, summarize_robot_rows
+
+    method = get_method(args.method)
+    protocol = RobotProtocol(robot=args.robot, ik=IKParams(control_rate_hz=args.control_rate),
+                             exec=ExecParams(physics_rate_hz=args.physics_rate))
+    source = load_split(args.split, args.data)
+    out = Path(args.out) if args.out is not None else Path(DEFAULT_RUNS)
+    if out.suffix != ".jsonl":
+        cal = protocol.calibration if method.output == "centerline" else None
+        out = out / robot_result_filename(method.name, source.dataset, source.split, protocol, cal)
+    rows = replay_evaluate(method, source, out, protocol, subset=args.subset, seed=args.seed, limit=args.limit,
+                           device=args.device, progress=not args.quiet)
+    print(f"{method.name} /robot on {source.dataset} {source.split}{' (synthetic)' if source.synthetic else ''}: {out}")
+    print(summarize_rows(rows))
+    print(summarize_robot_rows(rows))
+    return 0
+
+
+def _cmd_replay_log(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from ..atomic import atomic_write
@@ -71,23 +153,91 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if res.report["reachability"] >= 1.0 else 1
 
 
+def _view_sample(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
+    """(sample id, trajectory or None, image or None, canvas) of a log path or a split's sample id."""
+    from ..errors import CliError
+
+    p = Path(args.log)
+    if args.split is None:
+        if not p.exists() and p.suffix != ".mcap":
+            raise CliError(f"{p}: no such log file; to view a sample of a split give --split (e.g. --split collected)")
+        from ..data.mcap_io import read_sample
+
+        s = read_sample(p)
+        return s.meta.sample_id, s.trajectory, s.image, s.meta.canvas
+    from ..evaluate import load_split
+
+    src = load_split(args.split, args.data)
+    if args.log not in src.ids:
+        import difflib
+
+        close = difflib.get_close_matches(args.log, src.ids, n=3, cutoff=0.5)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise CliError(f"sample {args.log!r} is not in split {src.split}{hint}")
+    s = src.load(args.log)
+    return args.log, s.trajectory, s.image, s.canvas
+
+
+def _footprints(name: str, traj: Any, canvas: Any) -> Any:
+    """Simulate ``traj`` through the default /s brush (resampled as /s does) -> Footprints."""
+    from ..protocols import ProtocolS, resample_for_simulation
+    from ..sim import simulate
+    from ..viz.rerun_log import Footprints
+
+    proto = ProtocolS()
+    sim_traj = resample_for_simulation(traj, proto.rate_hz, proto.max_step_mm)
+    res = simulate(sim_traj, proto.brush, canvas, seed=0, ink=False)
+    return Footprints(name, sim_traj.t, res.contours)
+
+
 def cmd_view(args: argparse.Namespace) -> int:
-    from ..data.mcap_io import read_sample
+    """Write the rerun recording of ``callibench view``."""
+    from ..errors import CliError
     from ..viz.rerun_log import record_trajectory
 
-    sample = read_sample(args.log)
-    executed = read_sample(args.executed).trajectory if args.executed is not None else None
+    sid, traj, image, canvas = _view_sample(args)
+    if traj is None:
+        raise CliError(f"sample {sid!r} has no recorded trajectory to draw (a font or image sample)")
+    prediction = pred_image = None
+    if args.prediction is not None:
+        import numpy as np
+
+        from ..evaluate import _safe, load_prediction
+
+        pf = args.prediction / f"{_safe(sid)}.npz" if args.prediction.is_dir() else args.prediction
+        if not pf.exists():
+            raise CliError(f"{pf}: no saved prediction")
+        prediction = load_prediction(pf)
+        with np.load(pf, allow_pickle=False) as z:
+            pred_image = z["render"].astype(np.float32) / 255.0 if "render" in z else None
+    executed = None
+    if args.executed is not None:
+        from ..data.mcap_io import read_sample
+
+        executed = read_sample(args.executed).trajectory
     arm_t = arm_pts = None
     if args.robot is not None:
         from .execute import replay
         from .scene import build_scene
 
         scene = build_scene(args.robot)
-        res = replay(sample.trajectory, scene)
+        res = replay(traj, scene)
         executed = executed if executed is not None else res.executed
         arm_t, arm_pts = res.executed.t, scene.skeleton_mm(res.q_exec)
-    out = record_trajectory(args.out, sample.trajectory, executed=executed, image=sample.image,
-                            arm_t=arm_t, arm_points_mm=arm_pts, name="callibench")
-    print(f"{out}: rerun recording of {sample.meta.sample_id} ({len(sample.trajectory)} poses"
-          f"{', executed' if executed is not None else ''}{', arm' if arm_pts is not None else ''}); open with `rerun {out}`")
+    footprints = None
+    if args.footprints:
+        from ..trajectory import Trajectory
+
+        footprints = [_footprints("target", traj, canvas)]
+        if executed is not None:
+            footprints.append(_footprints("executed", executed, canvas))
+        if isinstance(prediction, Trajectory):
+            footprints.append(_footprints("prediction", prediction, canvas))
+    out = record_trajectory(args.out, traj, executed=executed, image=image, arm_t=arm_t, arm_points_mm=arm_pts,
+                            prediction=prediction, prediction_image=pred_image, footprints=footprints,
+                            canvas=canvas, footprint_every=args.footprint_every, name="callibench")
+    extras = [x for x, on in (("executed", executed is not None), ("arm", arm_pts is not None),
+                              ("prediction", prediction is not None), ("footprints", footprints is not None)) if on]
+    print(f"{out}: rerun recording of {sid} ({len(traj)} poses{', ' + ', '.join(extras) if extras else ''}); "
+          f"open with `rerun {out}`")
     return 0

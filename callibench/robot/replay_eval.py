@@ -1,0 +1,449 @@
+"""Table IV: run a method, replay its output on the simulated arm, and score the ink the arm wrote.
+
+For every sample of a split (:func:`callibench.evaluate.load_split`):
+
+1. the method predicts from the sample's ink image, exactly as :func:`callibench.evaluate.evaluate`
+   calls it (a reference such as ``oracle`` gets ``reference=sample``);
+2. a Centerline becomes the /s protocol's vertical-brush Trajectory
+   (:func:`callibench.protocols.centerline_to_trajectory`, with the same width -> depth
+   calibration); a 6-DoF Trajectory is used as predicted;
+3. the arm replays it (:func:`callibench.robot.execute.replay`: QP differential IK at the
+   control rate, MuJoCo position servos at the physics rate);
+4. the EXECUTED tip trajectory (paper frame, mm, xyzw, on the control time grid) is rendered
+   through /s (:func:`callibench.protocols.render`, i.e. resampled and passed to
+   :func:`callibench.protocols.simulate_ink`) and scored with the same metrics as any
+   prediction: image metrics against the sample's reference ink, trajectory metrics
+   against the recorded trajectory where the split has one (positions only for a
+   Centerline method, whose brush orientation is the protocol's, as under /s).
+
+Rows have evaluate.py's schema (:data:`callibench.evaluate.ROW_SCHEMA`) with
+``protocol = "robot"``, ``protocol_settings`` = the /s render settings plus the arm and
+its rates (:meth:`RobotProtocol.to_dict`), the timings ``predict_s``, ``convert_s``,
+``replay_s``, ``render_s``, ``metrics_s`` (wall s) and one extra object ``row["robot"]``
+(:data:`ROBOT_FIELDS`):
+
+* ``pos_err_mean_mm``, ``pos_err_max_mm``: executed tip vs target position, mm;
+* ``ori_err_mean_deg``, ``ori_err_max_deg``: executed vs target brush orientation, degrees;
+* ``reachability``: fraction of control steps the IK tracked within tolerance (1 mm, 2 deg);
+* ``limit_violations``: joint position + joint speed limit violations during execution,
+  counted over physics steps x joints (int);
+* ``unreachable_steps``: control steps not tracked (any IK status other than ``ok``:
+  unreachable, too fast, at a joint limit, infeasible), so
+  reachability = 1 - unreachable_steps / steps (int);
+* ``exec_time_s``: simulated duration of the executed trajectory, s;
+* ``wall_time_s``: wall time of IK + physics, s;
+* ``arm``: arm name; ``placement``: the paper origin in the world, [x, y, z] m;
+* ``control_rate_hz``, ``physics_rate_hz``;
+* ``subset``: the sample subset the row belongs to (:func:`subset_info`).
+
+Beside each row's saved executed trajectory (``prediction``, the :func:`save_prediction`
+format with its /s render) the full replay report is written as ``<sample id>.report.json``
+(IK step ranges of every failure kind, torque saturations, lowest link height, ...).
+
+Rows are appended with evaluate.py's writer (one fsynced line each); a rerun skips the
+sample ids already present for the same run key and robot settings, and refuses to mix
+rows of other robot settings into the same file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..atomic import atomic_write_text
+from ..evaluate import (
+    ROW_SCHEMA,
+    RUN_KEY,
+    EvalSample,
+    SplitSource,
+    _failed,
+    _safe,
+    _score,
+    append_row,
+    read_rows,
+    result_filename,
+    save_prediction,
+)
+from ..methods import check_prediction
+from ..protocols import ProtocolS, brush_hash, centerline_to_trajectory, load_calibration, render
+from ..trajectory import Trajectory
+from .execute import ExecParams, ReplayResult, replay
+from .ik import IKParams
+from .scene import BrushTool, Placement, Scene, build_scene
+
+__all__ = [
+    "ROBOT_PROTOCOL",
+    "ROBOT_FIELDS",
+    "SUBSETS",
+    "DEFAULT_SUBSET_SIZE",
+    "RobotProtocol",
+    "subset_info",
+    "robot_result_filename",
+    "robot_fields",
+    "replay_evaluate",
+    "summarize_robot_rows",
+]
+
+ROBOT_PROTOCOL = "robot"
+ROBOT_PROTOCOL_VERSION = "1"
+DEFAULT_SUBSET_SIZE = 20
+SUBSETS: tuple[str, ...] = ("default", "all")
+ROBOT_FIELDS: tuple[str, ...] = (
+    "pos_err_mean_mm",
+    "pos_err_max_mm",
+    "ori_err_mean_deg",
+    "ori_err_max_deg",
+    "reachability",
+    "limit_violations",
+    "unreachable_steps",
+    "exec_time_s",
+    "wall_time_s",
+    "arm",
+    "placement",
+    "control_rate_hz",
+    "physics_rate_hz",
+    "subset",
+)
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class RobotProtocol:
+    """Settings of the ``robot`` protocol: /s rendering of what a simulated arm executed.
+
+    Attributes:
+        render: the /s settings used to convert Centerlines and to render the executed ink.
+        robot: "builtin" or "menagerie:<model dir>".
+        ik: differential IK settings (control rate, tolerances, QP solver).
+        exec: physics settings (physics rate, feed-forward).
+        placement: arm and paper placement in the world (m, rad).
+        tool: the brush tool at the flange (mm).
+    """
+
+    name: str = field(default=ROBOT_PROTOCOL, init=False)
+    version: str = field(default=ROBOT_PROTOCOL_VERSION, init=False)
+    render: ProtocolS = field(default_factory=ProtocolS)
+    robot: str = "builtin"
+    ik: IKParams = field(default_factory=IKParams)
+    exec: ExecParams = field(default_factory=ExecParams)
+    placement: Placement = field(default_factory=Placement)
+    tool: BrushTool = field(default_factory=BrushTool)
+
+    @property
+    def brush(self) -> Any:
+        """The simulator's BrushParams of the /s render."""
+        return self.render.brush
+
+    @property
+    def calibration(self) -> str:
+        """Width -> depth calibration used to convert Centerlines (the /s one)."""
+        return self.render.calibration
+
+    def accepts(self, output: str) -> bool:
+        """Both 6-DoF and centerline methods are replayed (a Centerline through /s's conversion)."""
+        return self.render.accepts(output)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings: name, version, the /s settings, arm, rates, IK/physics settings, placement, tool."""
+        return {
+            "name": self.name,
+            "version": self.version,
+            "render": self.render.to_dict(),
+            "robot": self.robot,
+            "control_rate_hz": self.ik.control_rate_hz,
+            "physics_rate_hz": self.exec.physics_rate_hz,
+            "ik": asdict(self.ik),
+            "exec": asdict(self.exec),
+            "placement": self.placement.to_dict(),
+            "tool": asdict(self.tool),
+        }
+
+    def settings_hash(self) -> str:
+        """16-hex-digit hash of :meth:`to_dict`."""
+        return _hash(self.to_dict())
+
+    def build_scene(self) -> Scene:
+        """Compile the MuJoCo scene of these settings (arm, tool, paper)."""
+        return build_scene(self.robot, self.placement, self.tool)
+
+
+def subset_info(subset: str, source: SplitSource) -> tuple[list[str], dict[str, Any]]:
+    """The sample ids of ``subset`` of ``source`` and the JSON statement recorded in rows.
+
+    ``default`` (Table IV): the first :data:`DEFAULT_SUBSET_SIZE` sample ids of the split in
+    evaluation order (sorted ids, as :func:`callibench.evaluate.load_split` lists them);
+    ``all``: every sample. Returns (ids, {"name", "rule", "size", "split_size"}), size =
+    number of ids in the subset. Raises ValueError for another name.
+    """
+    if subset not in SUBSETS:
+        raise ValueError(f"unknown subset {subset!r} (have: {', '.join(SUBSETS)})")
+    if subset == "default":
+        ids = list(source.ids[:DEFAULT_SUBSET_SIZE])
+        rule = f"first {DEFAULT_SUBSET_SIZE} samples of the split (sorted sample ids)"
+    else:
+        ids, rule = list(source.ids), "every sample of the split"
+    return ids, {"name": subset, "rule": rule, "size": len(ids), "split_size": len(source.ids)}
+
+
+def robot_result_filename(method: str, dataset: str, split: str, protocol: RobotProtocol, calibration: str | None) -> str:
+    """``<method>__<dataset>__<split>__robot[__<calibration>][__<arm>].jsonl``: evaluate.py's
+    pattern, with the arm appended unless it is the built-in one."""
+    name = result_filename(method, dataset, split, protocol, calibration)  # type: ignore[arg-type]
+    if protocol.robot != "builtin":
+        name = name[: -len(".jsonl")] + "__" + _safe(protocol.robot) + ".jsonl"
+    return name
+
+
+def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotProtocol, subset: dict[str, Any]) -> dict[str, Any]:
+    """``row["robot"]`` from a replay report (None: the replay did not run, numbers are null)."""
+    out: dict[str, Any] = {
+        "arm": scene.arm.name,
+        "placement": [float(v) for v in protocol.placement.paper_origin_m],
+        "control_rate_hz": float(protocol.ik.control_rate_hz),
+        "physics_rate_hz": float(protocol.exec.physics_rate_hz),
+        "subset": subset,
+    }
+    if report is None:
+        out.update({k: None for k in ROBOT_FIELDS if k not in out})
+        return out
+    lim = report["limits"]
+    n_steps = int(report["ik"]["n_steps"])
+    ok = int(round(report["ik"]["reachable_fraction"] * n_steps))
+    out.update(
+        pos_err_mean_mm=float(report["tracking"]["position_mm"]["mean"]),
+        pos_err_max_mm=float(report["tracking"]["position_mm"]["max"]),
+        ori_err_mean_deg=float(report["tracking"]["orientation_deg"]["mean"]),
+        ori_err_max_deg=float(report["tracking"]["orientation_deg"]["max"]),
+        reachability=float(report["reachability"]),
+        limit_violations=int(lim["joint_limit_violations"]) + int(lim["velocity_limit_violations"]),
+        unreachable_steps=n_steps - ok,
+        exec_time_s=float(report["timing"]["simulated_s"]),
+        wall_time_s=float(report["timing"]["wall_s"]),
+        arm=str(report["arm"]),
+    )
+    return out
+
+
+def _calibration_hash(cal: Any) -> str:
+    """The calibration's hash as the /s rows record it (protocols' own function where it has one)."""
+    from .. import protocols
+
+    f = getattr(protocols, "calibration_hash", None)
+    return f(cal) if f is not None else _hash(cal.to_dict())
+
+
+def _encoder_version() -> str | None:
+    """Version of the Enc metric's encoder where the metric registry has one, else None."""
+    from ..metrics import METRICS
+
+    spec = METRICS.get("enc")
+    return None if spec is None else str(getattr(spec, "encoder_version", None) or spec.version)
+
+
+def _row_base(method: Any, source: SplitSource, protocol: RobotProtocol, calibration_name: str | None,
+              calibration: Any, seed: int, ids: Sequence[str], limit: int | None) -> dict[str, Any]:
+    """The fields every row of one robot run shares, named and computed as evaluate.py's rows.
+
+    ``split_n`` and ``split_ids_hash`` describe the ids this run covers: the subset (a robot
+    run never covers more), so a coverage check of the run sees it complete.
+    """
+    from ..metrics import METRICS
+
+    metric_versions = {k: s.version for k, s in METRICS.items()}
+    return {
+        "schema": ROW_SCHEMA,
+        "method": method.name,
+        "method_version": str(method.version),
+        "output_kind": method.output,
+        "is_reference": bool(getattr(method, "uses_reference", False)),
+        "dataset": source.dataset,
+        "dataset_hash": source.content_hash,
+        "synthetic": source.synthetic,
+        "split": source.split,
+        "protocol": protocol.name,
+        "protocol_version": protocol.version,
+        "protocol_settings": protocol.to_dict(),
+        "protocol_hash": protocol.settings_hash(),
+        "calibration": calibration_name,
+        "calibration_hash": _calibration_hash(calibration) if calibration is not None else None,
+        "seed": int(seed),
+        "callibench_version": __version__,
+        "metric_versions": metric_versions,
+        "metric_suite_hash": _hash(metric_versions),
+        "encoder_version": _encoder_version(),
+        "brush_hash": brush_hash(protocol.brush),
+        "shard": [0, 1],
+        "limit": None if limit is None else int(limit),
+        "split_n": len(ids),
+        "split_ids_hash": _hash(sorted(ids)),
+    }
+
+
+def _key(row: dict[str, Any]) -> tuple:
+    return tuple(row.get(k) for k in RUN_KEY)
+
+
+def replay_evaluate(
+    method: Any,
+    source: SplitSource,
+    out: str | os.PathLike,
+    protocol: RobotProtocol | None = None,
+    *,
+    subset: str = "default",
+    predictions_dir: str | os.PathLike | None = None,
+    seed: int = 0,
+    limit: int | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run ``method`` on ``subset`` of ``source``, replay each output on the arm, score the executed ink.
+
+    Args:
+        method: a registered method instance (:func:`callibench.methods.get_method`).
+        source: the split (:func:`callibench.evaluate.load_split`).
+        out: JSONL results file (created with its folder).
+        protocol: robot settings (default :class:`RobotProtocol()`: built-in UR5e, 100 Hz
+            control, 1 kHz physics, default /s).
+        subset: "default" (first 20 samples, Table IV) or "all"; recorded in ``row["robot"]["subset"]``.
+        predictions_dir: where executed trajectories (``.npz`` with their /s render) and full
+            replay reports (``.report.json``) go (default ``<out>.predictions``).
+        seed: simulator seed of the /s renders.
+        limit: stop after the first ``limit`` ids of the subset (rows still state the subset).
+        device: passed to ``method.setup``.
+        progress: show a tqdm bar.
+
+    Returns:
+        Every row of this run key and these robot settings in ``out`` after the run, in file order.
+
+    Raises:
+        ValueError: an unknown subset, or ``out`` already holds rows of this run key made
+            with other robot settings (write them to another file).
+    """
+    from tqdm import tqdm
+
+    from ..metrics import METRICS
+
+    protocol = protocol if protocol is not None else RobotProtocol()
+    subset_ids, subset_row = subset_info(subset, source)
+    ids = subset_ids[:limit] if limit is not None else subset_ids
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pred_dir = Path(predictions_dir) if predictions_dir is not None else out.with_suffix(".predictions")
+    uses_ref = bool(getattr(method, "uses_reference", False))
+    calibration_name = protocol.calibration if method.output == "centerline" else None
+    calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
+    base = _row_base(method, source, protocol, calibration_name, calibration, seed, subset_ids, limit)
+    key = _key(base)
+    existing = [r for r in read_rows(out, repair=True) if _key(r) == key]
+    other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
+    if other:
+        raise ValueError(
+            f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
+            f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
+        )
+    done = {r["sample_id"] for r in existing}
+    todo = [s for s in ids if s not in done]
+    if todo:
+        if hasattr(method, "setup"):
+            method.setup(device)
+        scene = protocol.build_scene()
+        for sid in tqdm(todo, desc=f"{method.name} /robot {source.split}", disable=not progress, unit="sample"):
+            row = dict(base, sample_id=sid)
+            row.update(_replay_one(method, source, sid, protocol, scene, calibration, uses_ref, seed,
+                                   pred_dir, out.parent, subset_row))
+            append_row(out, row)
+    return [r for r in read_rows(out) if _key(r) == key]
+
+
+def _replay_one(method: Any, source: SplitSource, sid: str, protocol: RobotProtocol, scene: Scene,
+                calibration: Any, uses_ref: bool, seed: int, pred_dir: Path, base_dir: Path,
+                subset: dict[str, Any]) -> dict[str, Any]:
+    """One sample: predict, convert, replay, render the executed trajectory, save, score."""
+    timings: dict[str, float | None] = {"predict_s": None, "convert_s": None, "replay_s": None,
+                                        "render_s": None, "metrics_s": None}
+    sample_meta: dict[str, Any] = {}
+
+    def failed(stage: str, e: BaseException, report: dict[str, Any] | None = None) -> dict[str, Any]:
+        res = _failed(timings, stage, e, sample_meta)
+        res["robot"] = robot_fields(report, scene, protocol, subset)
+        return res
+
+    try:
+        sample: EvalSample = source.load(sid)
+        sample_meta = sample.meta
+        if sample.image is None:
+            raise ValueError("the sample has no ink image to predict from")
+    except Exception as e:
+        return failed("load", e)
+    try:
+        t0 = time.perf_counter()
+        kw = {"reference": sample} if uses_ref else {}
+        pred = method.predict(sample.image, sample.canvas, sample_id=sid, **kw)
+        timings["predict_s"] = time.perf_counter() - t0
+        check_prediction(pred, method.output)
+    except Exception as e:
+        return failed("predict", e)
+    try:
+        t0 = time.perf_counter()
+        target = pred if isinstance(pred, Trajectory) else centerline_to_trajectory(pred, protocol.render, calibration)
+        timings["convert_s"] = time.perf_counter() - t0
+    except Exception as e:
+        return failed("convert", e)
+    try:
+        t0 = time.perf_counter()
+        res: ReplayResult = replay(target, scene, ik_params=protocol.ik, exec_params=protocol.exec)
+        timings["replay_s"] = time.perf_counter() - t0
+    except Exception as e:  # non-finite input, a MuJoCo state gone non-finite
+        return failed("replay", e)
+    executed, report = res.executed, res.report
+    report["sample_id"] = sid
+    failure = rendered = prediction_file = None
+    try:
+        t0 = time.perf_counter()
+        rendered = render(executed, protocol.render, sample.canvas, seed=seed)
+        timings["render_s"] = time.perf_counter() - t0
+    except Exception as e:
+        failure = {"stage": "render", "error": f"{type(e).__name__}: {e}"}
+    try:
+        pred_dir.mkdir(parents=True, exist_ok=True)
+        pf = pred_dir / f"{_safe(sid)}.npz"
+        save_prediction(pf, executed, rendered)
+        atomic_write_text(pred_dir / f"{_safe(sid)}.report.json", json.dumps(report, indent=1, sort_keys=True) + "\n")
+        prediction_file = os.path.relpath(pf, base_dir)
+    except Exception as e:  # an executed trajectory that cannot be saved is still scored
+        failure = failure or {"stage": "save", "error": f"{type(e).__name__}: {e}"}
+    t0 = time.perf_counter()
+    metrics, metric_errors = _score(sample, executed, rendered, method.output, protocol.render, executed)
+    timings["metrics_s"] = time.perf_counter() - t0
+    return {"metrics": metrics, "metric_errors": metric_errors, "timings": timings, "failure": failure,
+            "prediction": prediction_file, "sample_meta": sample_meta,
+            "robot": robot_fields(report, scene, protocol, subset)}
+
+
+def summarize_robot_rows(rows: Sequence[dict[str, Any]]) -> str:
+    """Plain-text summary of robot rows: the arm and subset, then the mean of each numeric robot field."""
+    if not rows:
+        return "no robot rows"
+    rb = [r["robot"] for r in rows if r.get("robot")]
+    arms = sorted({str(r["arm"]) for r in rb})
+    sub = rb[0]["subset"] if rb else {}
+    lines = [f"arm {', '.join(arms)}; subset {sub.get('name')}: {sub.get('rule')} "
+             f"({sub.get('size')} of {sub.get('split_size')})"]
+    for k in ROBOT_FIELDS:
+        vals = [r[k] for r in rb if isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool)]
+        if vals and k not in ("control_rate_hz", "physics_rate_hz"):
+            agg = f"{np.mean(vals):10.4f} mean  {np.max(vals):10.4f} max" if k.endswith("_max_mm") or k.endswith("_max_deg") \
+                else f"{np.mean(vals):10.4f} mean"
+            lines.append(f"  {k:18s} {agg}  (n={len(vals)})")
+    return "\n".join(lines)
