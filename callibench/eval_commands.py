@@ -1,4 +1,4 @@
-"""CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench methods``.
+"""CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench check-results``, ``callibench methods``.
 
 Top-level imports are kept light; the commands import the harness when they run.
 """
@@ -42,27 +42,55 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
-    from .leaderboard import load_result_rows, plot_bars, render_tables, summarize
+    from .cli import CliError
+    from .leaderboard import (load_result_rows, markdown_preamble, plot_bars, plot_figures, render_tables,
+                              result_files, summarize, write_all)
 
-    paths = [Path(p) for p in args.results] or sorted(Path(DEFAULT_RESULTS).glob("*.jsonl"))
-    if not paths:
-        from .cli import CliError
-
-        raise CliError(f"no result files given and none under {DEFAULT_RESULTS}/")
-    files = []
-    for p in paths:
-        files += sorted(p.glob("*.jsonl")) if p.is_dir() else [p]
+    given = [Path(p) for p in list(args.results) + list(args.results_dir or [])]
+    files = result_files(given or [Path(DEFAULT_RESULTS)])
+    if not files:
+        raise CliError(f"no result files under {', '.join(map(str, given or [DEFAULT_RESULTS]))}")
     rows = load_result_rows(files)
     summary = summarize(rows, n_boot=args.n_boot, seed=args.seed)
-    text = render_tables(summary, args.format)
-    if args.out:
+    preamble = markdown_preamble(files, len(rows), Path.cwd())
+    if args.write:
+        for p in write_all(summary, args.write, preamble=preamble):
+            print(f"wrote {p}")
+    elif args.out:
         from .atomic import atomic_write_text
 
-        atomic_write_text(args.out, text)
+        atomic_write_text(args.out, render_tables(summary, args.format, **({"preamble": preamble} if args.format == "md" else {})))
     else:
-        print(text, end="")
+        print(render_tables(summary, args.format), end="")
     if args.plot:
         plot_bars(summary, args.metric, args.plot)
+    if args.figures:
+        by_dir: dict[Path, list[Path]] = {}
+        for f in files:
+            by_dir.setdefault(f.parent, []).append(f)
+        out = []
+        for d, fs in sorted(by_dir.items()):
+            out += plot_figures(load_result_rows(fs), d, args.figures)
+        for p in out:
+            print(f"wrote {p}")
+        if not out:
+            print("no /s predictions to draw figures from")
+    return 0
+
+
+def _check_results(args: argparse.Namespace) -> int:
+    from .evaluate import check_results
+    from .leaderboard import result_files
+
+    problems, summary = check_results(result_files(args.files) if all(Path(f).exists() for f in args.files) else args.files)
+    for label, s in summary["runs"].items():
+        print(f"{label}: {s['n']} of {s['expected']} samples, {s['failed']} failed")
+    if problems:
+        for p in problems:
+            print(f"problem: {p}")
+        print(f"{len(problems)} problem(s) in {summary['rows']} rows")
+        return 1
+    print(f"ok: {summary['rows']} rows, {len(summary['runs'])} run(s), every split fully covered, versions consistent")
     return 0
 
 
@@ -80,7 +108,7 @@ def _methods(args: argparse.Namespace) -> int:
 
 
 def register(groups: dict[str, Any]) -> None:
-    """Add ``evaluate``, ``leaderboard`` and ``methods`` to the top-level subcommands."""
+    """Add ``evaluate``, ``leaderboard``, ``check-results`` and ``methods`` to the top-level subcommands."""
     root = groups["root"]
     p = root.add_parser("evaluate", help="run a method on a split under a protocol -> JSONL result rows",
                         description="Run a method on a split under protocol /m or /s; one result row per sample is "
@@ -90,7 +118,7 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--split", required=True, help="train|val|test|collected, regular|running|cursive|clerical, "
                    "or a folder of PNG/JPEG images")
     p.add_argument("--protocol", default="s", help="m (draw centerlines) or s (particle simulator; default)")
-    p.add_argument("--calibration", default=None, help="width -> depth calibration of /s (default: sim)")
+    p.add_argument("--calibration", default=None, help="width -> tip-height calibration of /s for centerline methods: sim (default) or callirewrite")
     p.add_argument("--data", default=None, help="dataset root (default: the built-in data) or font data dir")
     p.add_argument("--out", default=DEFAULT_RUNS, help="results .jsonl file, or a folder for an automatically "
                    f"named one (default: {DEFAULT_RUNS}/)")
@@ -101,16 +129,30 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_evaluate)
 
-    p = root.add_parser("leaderboard", help="result rows -> tables with bootstrap 95%% intervals",
-                        description="Build leaderboard tables from stored result rows (never reruns methods).")
+    p = root.add_parser("leaderboard", help="result rows -> the paper's tables with bootstrap 95%% intervals",
+                        description="Build the leaderboard tables (Tables I-IV and all metrics) from stored result rows; "
+                        "never reruns methods. Shard files of one run merge here.")
     p.add_argument("results", nargs="*", help=f"JSONL files or folders (default: {DEFAULT_RESULTS}/)")
-    p.add_argument("--format", choices=("md", "tex", "html", "csv"), default="md")
+    p.add_argument("--results", dest="results_dir", action="append", metavar="DIR",
+                   help=f"a results folder or file (repeatable; default: {DEFAULT_RESULTS}/)")
+    p.add_argument("--format", choices=("md", "tex", "html", "csv"), default="md", help="format of --out / stdout")
     p.add_argument("--out", default=None, help="output file (default: stdout)")
+    p.add_argument("--write", metavar="DIR", default=None,
+                   help="write README.md, leaderboard.tex, index.html and leaderboard.csv into DIR")
+    p.add_argument("--figures", nargs="?", const="leaderboard/figures", default=None, metavar="DIR",
+                   help="also draw a Fig. 5-style PNG per split from the saved predictions (default DIR: leaderboard/figures)")
     p.add_argument("--plot", default=None, help="also write a bar plot with CIs (PNG/PDF/SVG)")
     p.add_argument("--metric", default="cldice", help="metric of the bar plot (default: cldice)")
     p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.set_defaults(func=_leaderboard)
+
+    p = root.add_parser("check-results", help="check result files: schema, coverage, duplicates, versions",
+                        description="Check JSONL result files (the shards of a run may be given together): schema, "
+                        "full coverage of the split, no duplicates, versions and hashes consistent. Exit 1 with "
+                        "every problem listed.")
+    p.add_argument("files", nargs="+", help="JSONL result files or folders of them")
+    p.set_defaults(func=_check_results)
 
     p = root.add_parser("methods", help="list registered methods", description="List built-in and entry-point methods.")
     p.set_defaults(func=_methods)

@@ -3,8 +3,10 @@
 Splits (:func:`load_split`):
 
 * the CalliTraj splits of a dataset root (``train``, ``val``, ``test``, ``collected``);
-  without a root, the built-in data: for now the demo root (:mod:`callibench.data.demo`),
-  written on first use to ``<data dir>/demo`` (``$CALLIBENCH_DATA`` or ``~/.cache/callibench``);
+  without a root, the built-in data (:func:`default_data_root`): a small CalliTraj-synth
+  configuration (24 synthetic samples, seed 0) built on first use under the data dir
+  (``$CALLIBENCH_DATA`` or ``~/.cache/callibench``), or the demo root where the synth
+  generator is not installed;
 * the font test sets ``regular``, ``running``, ``cursive``, ``clerical``
   (:mod:`callibench.data.fontdata.sets`, built by ``callibench data prepare``);
 * a folder of the user's own PNG/JPEG images: any size, dark ink on light paper or the
@@ -33,6 +35,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import tempfile
 import time
 import warnings
@@ -46,7 +49,7 @@ from . import __version__
 from .atomic import atomic_write, atomic_write_text
 from .canvas import DEFAULT_CANVAS, Canvas
 from .methods import check_prediction
-from .protocols import Protocol, ProtocolS, brush_hash, centerline_to_trajectory, load_calibration, render
+from .protocols import Protocol, ProtocolS, brush_hash, calibration_hash, centerline_to_trajectory, load_calibration, render
 from .trajectory import Centerline, Trajectory
 
 __all__ = [
@@ -56,6 +59,10 @@ __all__ = [
     "EvalSample",
     "SplitSource",
     "default_data_root",
+    "demo_data_root",
+    "synth_data_root",
+    "check_results",
+    "CONSISTENT_FIELDS",
     "load_split",
     "load_image_folder",
     "image_to_coverage",
@@ -69,7 +76,27 @@ __all__ = [
     "evaluate",
 ]
 
-ROW_SCHEMA = 1
+ROW_SCHEMA = 2
+# Fields that every row of one run (all its shards) must share; check-results and the
+# leaderboard refuse to mix rows that differ in any of them.
+CONSISTENT_FIELDS: tuple[str, ...] = (
+    "schema", "method_version", "output_kind", "is_reference", "dataset_hash", "synthetic", "protocol_version",
+    "protocol_hash", "calibration_hash", "seed", "callibench_version", "metric_versions", "metric_suite_hash",
+    "encoder_version", "brush_hash", "split_n", "split_ids_hash",
+)
+REQUIRED_FIELDS: dict[str, tuple[type, ...]] = {
+    "schema": (int,), "sample_id": (str,), "method": (str,), "method_version": (str,), "output_kind": (str,),
+    "is_reference": (bool,), "dataset": (str,), "dataset_hash": (str,), "synthetic": (bool,), "split": (str,),
+    "protocol": (str,), "protocol_version": (str,), "protocol_settings": (dict,), "protocol_hash": (str,),
+    "calibration": (str, type(None)), "calibration_hash": (str, type(None)), "seed": (int,),
+    "callibench_version": (str,), "metric_versions": (dict,), "metric_suite_hash": (str,),
+    "encoder_version": (str, type(None)), "brush_hash": (str, type(None)), "shard": (list,),
+    "limit": (int, type(None)), "split_n": (int,), "split_ids_hash": (str,), "metrics": (dict,),
+    "metric_errors": (dict,), "timings": (dict,), "failure": (dict, type(None)), "prediction": (str, type(None)),
+    "sample_meta": (dict,),
+}
+SYNTH_DEFAULT_N = 24  # samples of the built-in CalliTraj-synth configuration
+SYNTH_DEFAULT_SEED = 0
 FONT_SCRIPTS: tuple[str, ...] = ("regular", "running", "cursive", "clerical")
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg")
 RUN_KEY = ("method", "dataset", "split", "protocol", "calibration")
@@ -130,8 +157,8 @@ def _hash_files(paths: Iterable[Path], base: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def default_data_root() -> Path:
-    """The built-in dataset root: ``<data dir>/demo``, written on first use.
+def demo_data_root() -> Path:
+    """The 15-log demo root (:mod:`callibench.data.demo`, synthetic): ``<data dir>/demo``, written on first use.
 
     Written to a temporary folder beside it and renamed into place, so that two processes
     starting at once never see a half-written root.
@@ -154,6 +181,66 @@ def default_data_root() -> Path:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return root
+
+
+def _synth_builder() -> Callable[[Path, int, int], Any] | None:
+    """``build(root, n, seed)`` writing CalliTraj-synth samples, or None without :mod:`callibench.data.synth`."""
+    try:
+        from .data.synth import SynthConfig, build_dataset
+    except ImportError:
+        return None
+
+    def build(root: Path, n: int, seed: int) -> Any:
+        return build_dataset(root, n, SynthConfig(seed=seed), workers=max(1, min(2, os.cpu_count() or 1)), progress=True)
+
+    return build
+
+
+def _synth_version() -> str:
+    try:
+        from .data.synth import GENERATOR_VERSION
+    except ImportError:
+        return "0"
+    return str(GENERATOR_VERSION)
+
+
+def synth_data_root(n: int = SYNTH_DEFAULT_N, seed: int = SYNTH_DEFAULT_SEED,
+                    builder: Callable[[Path, int, int], Any] | None = None) -> Path:
+    """The small built-in CalliTraj-synth root (``n`` samples, ``seed``), cached under the data dir.
+
+    ``<data dir>/callitraj-synth-n<n>-seed<seed>-v<generator version>``; built on first use into
+    ``<name>.partial`` (resumable: an interrupted build continues where it stopped) under a
+    file lock, then renamed into place. Every log is labelled synthetic by the generator.
+    Raises RuntimeError when no builder is available.
+    """
+    import fcntl
+
+    from .data.fontdata.fetch import data_dir
+
+    builder = builder or _synth_builder()
+    if builder is None:
+        raise RuntimeError("callibench.data.synth is not available to build the built-in CalliTraj-synth data")
+    name = f"callitraj-synth-n{n}-seed{seed}-v{_synth_version()}"
+    root = data_dir() / name
+    if (root / "splits.json").exists():
+        return root
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.parent / f".{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits, then finds the root built
+        if not (root / "splits.json").exists():
+            partial = root.parent / f"{name}.partial"
+            print(f"building the built-in CalliTraj-synth data ({n} synthetic samples, seed {seed}) in {root}",
+                  file=sys.stderr)
+            builder(partial, n, seed)
+            os.rename(partial, root)
+    return root
+
+
+def default_data_root() -> Path:
+    """The built-in dataset root: the small CalliTraj-synth configuration (:func:`synth_data_root`,
+    :data:`SYNTH_DEFAULT_N` samples) where :mod:`callibench.data.synth` is installed, else the
+    demo root (:func:`demo_data_root`). Both are synthetic and labelled so in every row."""
+    return synth_data_root() if _synth_builder() is not None else demo_data_root()
 
 
 def _callitraj_split(root: Path, split: str) -> SplitSource:
@@ -350,14 +437,16 @@ def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
         os.fsync(f.fileno())
 
 
-def save_prediction(path: str | os.PathLike, pred: Trajectory | Centerline, rendered: np.ndarray | None = None) -> None:
+def save_prediction(path: str | os.PathLike, pred: Trajectory | Centerline, rendered: np.ndarray | None = None,
+                    input_image: np.ndarray | None = None) -> None:
     """Save a prediction (and its render) as a compressed ``.npz``, atomically.
 
     Format (also the ``--predictions DIR`` input format): ``kind`` = "6dof" with ``t`` (T,) s,
     ``pos`` (T, 3) mm, ``quat`` (T, 4) xyzw and optionally ``contact`` (T,) bool; or
     ``kind`` = "centerline" with ``points`` (sum N_i, 2) mm, ``widths`` (sum N_i,) mm and
     ``offsets`` (K + 1,) int (stroke k is rows offsets[k]:offsets[k + 1]). ``render``:
-    uint8 (H, W) coverage x 255 under the row's protocol, when given.
+    uint8 (H, W) coverage x 255 under the row's protocol, when given; ``input``: the method's
+    input ink, uint8 (H, W) coverage x 255, when given (figures need no dataset).
     """
     arrays: dict[str, np.ndarray] = {}
     if isinstance(pred, Trajectory):
@@ -374,6 +463,8 @@ def save_prediction(path: str | os.PathLike, pred: Trajectory | Centerline, rend
         )
     if rendered is not None:
         arrays["render"] = np.round(np.clip(rendered, 0.0, 1.0) * 255.0).astype(np.uint8)
+    if input_image is not None:
+        arrays["input"] = np.round(np.clip(input_image, 0.0, 1.0) * 255.0).astype(np.uint8)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     with atomic_write(path, "wb") as f:
@@ -468,6 +559,25 @@ def _score(sample: EvalSample, pred: Any, rendered: np.ndarray | None, output: s
     return values, errors
 
 
+def _json_hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def ids_hash(ids: Iterable[str]) -> str:
+    """16-hex-digit hash of a set of sample ids (sorted, order-free): a run's coverage check."""
+    return _json_hash(sorted(ids))
+
+
+def _encoder_version() -> str | None:
+    """Version of the Enc metric's encoder where the metric registry has one, else None."""
+    from .metrics import METRICS
+
+    spec = METRICS.get("enc")
+    if spec is None:
+        return None
+    return str(getattr(spec, "encoder_version", None) or spec.version)
+
+
 def _run_key(row: dict[str, Any]) -> tuple:
     return tuple(row.get(k) for k in RUN_KEY)
 
@@ -519,10 +629,11 @@ def evaluate(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     pred_dir = Path(predictions_dir) if predictions_dir is not None else out.with_suffix(".predictions")
-    ids = source.ids[:limit] if limit is not None else list(source.ids)
-    ids = ids[i::n]
+    ids = (source.ids[:limit] if limit is not None else list(source.ids))[i::n]
     uses_ref = bool(getattr(method, "uses_reference", False))
     calibration_name = protocol.calibration if isinstance(protocol, ProtocolS) and method.output == "centerline" else None
+    calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
+    metric_versions = {k: s.version for k, s in METRICS.items()}
     base = {
         "schema": ROW_SCHEMA,
         "method": method.name,
@@ -538,10 +649,17 @@ def evaluate(
         "protocol_settings": protocol.to_dict(),
         "protocol_hash": protocol.settings_hash(),
         "calibration": calibration_name,
+        "calibration_hash": calibration_hash(calibration) if calibration is not None else None,
         "seed": int(seed),
         "callibench_version": __version__,
-        "metric_versions": {k: s.version for k, s in METRICS.items()},
+        "metric_versions": metric_versions,
+        "metric_suite_hash": _json_hash(metric_versions),
+        "encoder_version": _encoder_version(),
         "brush_hash": brush_hash(protocol.brush) if isinstance(protocol, ProtocolS) else None,
+        "shard": [int(i), int(n)],
+        "limit": None if limit is None else int(limit),
+        "split_n": len(source.ids),
+        "split_ids_hash": ids_hash(source.ids),
     }
     key = _run_key(base)
     existing = read_rows(out, repair=True)
@@ -549,7 +667,6 @@ def evaluate(
     todo = [s for s in ids if s not in done]
     if hasattr(method, "setup") and todo:
         method.setup(device)
-    calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
     for sid in tqdm(todo, desc=f"{method.name} /{protocol.name} {source.split}", disable=not progress, unit="sample"):
         row = dict(base, sample_id=sid)
         row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
@@ -590,7 +707,7 @@ def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol
     try:
         pred_dir.mkdir(parents=True, exist_ok=True)
         pf = pred_dir / f"{_safe(sid)}.npz"
-        save_prediction(pf, pred, rendered)
+        save_prediction(pf, pred, rendered, sample.image)
         prediction_file = os.path.relpath(pf, base_dir)
     except Exception as e:  # a prediction that cannot be saved is still scored
         failure = failure or {"stage": "save", "error": f"{type(e).__name__}: {e}"}
@@ -621,3 +738,101 @@ def summarize_rows(rows: Sequence[dict[str, Any]]) -> str:
             unit = f" {spec.unit}" if spec.unit else ""
             lines.append(f"  {name:16s}{arrow} {np.mean(vals):10.4f}{unit}  (n={len(vals)})")
     return "\n".join(lines)
+
+
+def load_saved_prediction(path: str | os.PathLike) -> tuple[Trajectory | Centerline, np.ndarray | None, np.ndarray | None]:
+    """A saved prediction with its images: (prediction, render, input), the images float32
+    (H, W) coverage in [0, 1] or None where the file has none. ValueError when malformed."""
+    pred = load_prediction(path)
+    with np.load(path, allow_pickle=False) as z:
+        imgs = [z[k].astype(np.float32) / 255.0 if k in z else None for k in ("render", "input")]
+    return pred, imgs[0], imgs[1]
+
+
+def check_results(paths: Sequence[str | os.PathLike]) -> tuple[list[str], dict[str, Any]]:
+    """Check result files (one run, or several runs, or the shards of a run).
+
+    Checks: every line parses (a truncated last line is a problem too); every row has the
+    fields of :data:`REQUIRED_FIELDS` with their types and ``schema == ROW_SCHEMA``; metric
+    values are finite numbers or null and named in ``metric_versions``; a failure is
+    ``{stage, error}``; the saved prediction exists where a row names one; per run
+    (method, dataset, split, protocol, calibration), merged over all files given: no sample
+    twice, the fields of :data:`CONSISTENT_FIELDS` identical in every row, and the sample ids
+    exactly those of the run (their count is ``split_n`` and their :func:`ids_hash` is
+    ``split_ids_hash``), i.e. every shard present.
+
+    Returns (problems, {"rows": int, "runs": {run label: {"n": int, "expected": int, "failed": int}}}).
+    """
+    problems: list[str] = []
+    rows: list[tuple[Path, int, dict[str, Any]]] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            problems.append(f"{p}: no such file")
+            continue
+        lines = p.read_bytes().split(b"\n")
+        if lines and lines[-1].strip():
+            problems.append(f"{p}: the last line has no newline (a write cut short); rerun the evaluation to redo it")
+        for k, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError as e:
+                problems.append(f"{p}:{k + 1}: not valid JSON ({e.msg})")
+                continue
+            if not isinstance(r, dict):
+                problems.append(f"{p}:{k + 1}: a row must be a JSON object, got {type(r).__name__}")
+                continue
+            rows.append((p, k + 1, r))
+    runs: dict[tuple, list[tuple[Path, int, dict[str, Any]]]] = {}
+    for p, ln, r in rows:
+        where = f"{p}:{ln}"
+        bad = False
+        for f, types in REQUIRED_FIELDS.items():
+            if f not in r:
+                problems.append(f"{where}: missing field {f!r}")
+                bad = True
+            elif not isinstance(r[f], types) or (isinstance(r[f], bool) and bool not in types):
+                problems.append(f"{where}: field {f!r} is {type(r[f]).__name__}, expected {'/'.join(t.__name__ for t in types)}")
+                bad = True
+        if bad:
+            continue
+        if r["schema"] != ROW_SCHEMA:
+            problems.append(f"{where}: schema {r['schema']}, this callibench writes {ROW_SCHEMA}")
+        for name, v in r["metrics"].items():
+            if name not in r["metric_versions"]:
+                problems.append(f"{where}: metric {name!r} has no entry in metric_versions")
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+                problems.append(f"{where}: metric {name!r} = {v!r} is neither a finite number nor null")
+        fl = r["failure"]
+        if fl is not None and not (isinstance(fl.get("stage"), str) and isinstance(fl.get("error"), str)):
+            problems.append(f"{where}: failure must be null or {{'stage': str, 'error': str}}, got {fl!r}")
+        if r["prediction"] is not None and not (p.parent / r["prediction"]).exists():
+            problems.append(f"{where}: saved prediction {r['prediction']} is missing")
+        runs.setdefault(_run_key(r), []).append((p, ln, r))
+    summary: dict[str, Any] = {"rows": len(rows), "runs": {}}
+    for key, items in sorted(runs.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        label = "/".join(str(x) for x in key if x is not None)
+        seen: dict[str, str] = {}
+        for p, ln, r in items:
+            if r["sample_id"] in seen:
+                problems.append(f"{label}: sample {r['sample_id']!r} twice ({seen[r['sample_id']]} and {p}:{ln})")
+            else:
+                seen[r["sample_id"]] = f"{p}:{ln}"
+        for f in CONSISTENT_FIELDS:
+            vals = {json.dumps(r[f], sort_keys=True) for _, _, r in items}
+            if len(vals) > 1:
+                problems.append(f"{label}: rows disagree on {f!r} ({', '.join(sorted(vals))}); they are not one run")
+        first = items[0][2]
+        expected = first["split_n"]
+        if len(seen) != expected:
+            shards = sorted({tuple(r["shard"]) for _, _, r in items})
+            problems.append(f"{label}: {len(seen)} of {expected} samples present (shards given: "
+                            f"{', '.join(f'{a}/{b}' for a, b in shards)}); the split is not fully covered")
+        elif ids_hash(seen) != first["split_ids_hash"]:
+            problems.append(f"{label}: the sample ids differ from those of the split (split_ids_hash mismatch)")
+        summary["runs"][label] = {"n": len(seen), "expected": expected,
+                                  "failed": sum(1 for _, _, r in items if r["failure"])}
+    if not rows and not problems:
+        problems.append("no result rows in " + ", ".join(map(str, paths)))
+    return problems, summary

@@ -1,22 +1,38 @@
-"""Result rows -> leaderboard tables (Markdown, LaTeX, HTML, CSV) and a bar plot.
+"""Result rows -> the paper's leaderboard tables (Markdown, LaTeX, HTML, CSV), a bar plot and
+Fig. 5-style figures.
 
-Tables are built from stored rows only, never by rerunning a method. One table per
-(dataset, split); one line per (method, protocol, calibration); one column per metric
-that has a value in that table, with its direction (↑ higher is better, ↓ lower).
-Each cell is the mean over the samples where the metric applies with a seeded
-percentile-bootstrap 95% interval of the mean; ``n`` counts every sample, ``failed``
-the rows whose prediction or render failed (a failed sample has no metric values: it is
-counted, never dropped silently). References (``oracle``) are set apart below the methods
-and never bolded; the best method value per column is bold. Synthetic data is labelled
-"CalliTraj-synth (synthetic)" in the caption.
+Tables are built from stored rows only, never by rerunning a method. Rows are grouped into
+lines by (dataset, split, method, protocol, calibration[, arm, control rate]); rows of the
+shards of one run merge here (the loader takes every file; a sample present twice is an
+error). Each cell is the mean over the samples where the value applies with a seeded
+percentile-bootstrap 95% interval of the mean; every line shows ``n`` (samples with a row,
+"n of N" when the run does not cover its split) and ``failed`` (rows whose load, prediction
+or render failed: they have no values and are counted, never dropped).
 
-Output is deterministic: the same rows give the same bytes.
+Layouts (:func:`build_tables`):
+
+* Table I, forward models: rows whose protocol is ``"forward"`` (the method is the forward
+  model) or ``"forward:<model>"``; one table per (dataset, split), the image metrics.
+* Table II, ink: protocols /m and /s on the font script sets and ``collected``; one column
+  group per split (``regular``, ``running``, ``cursive``, ``clerical``, then ``collected`` of
+  each dataset) with clDice, PSNR and Enc where present.
+* Table III, trajectories: /m and /s on ``collected``: cosine, RMSE, Fréchet, orientation MAE.
+* Table IV, robot execution: protocol ``"robot"``: the ink metrics of what the arm executed
+  and ``row["robot"]``'s ``pos_err_mean_mm``, ``pos_err_max_mm``, ``ori_err_mean_deg``,
+  ``reachability``, ``limit_violations``; ``arm`` and ``control_rate_hz`` label the line.
+* All metrics: every /m and /s line of each (dataset, split), every metric with a value.
+
+Arrows give the direction (↑ higher is better, ↓ lower), the best method value of each
+column is bold, references (``is_reference``, e.g. ``oracle``) are set apart below the
+methods and never bold, synthetic data is labelled CalliTraj-synth. Output is
+deterministic: the same rows give the same bytes.
 """
 
 from __future__ import annotations
 
 import html
 import io
+import json
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,18 +43,42 @@ import numpy as np
 __all__ = [
     "GroupSummary",
     "MetricStat",
+    "Column",
+    "Table",
+    "ROBOT_FIELDS",
+    "ROBOT_LABEL_FIELDS",
     "bootstrap_ci",
     "load_result_rows",
+    "result_files",
     "summarize",
+    "build_tables",
     "render_tables",
+    "write_all",
     "to_markdown",
     "to_latex",
     "to_html",
     "to_csv",
     "plot_bars",
+    "plot_figures",
 ]
 
 GROUP_KEY = ("dataset", "split", "method", "protocol", "calibration")
+FONT_SPLITS = ("regular", "running", "cursive", "clerical")
+INK_COLUMNS = ("cldice", "psnr", "enc")
+TRAJ_COLUMNS = ("xyz_cosine", "rmse", "frechet", "orientation_mae")
+# Numeric fields of row["robot"] (Table IV): unit, higher is better, digits.
+ROBOT_FIELDS: dict[str, tuple[str, bool, int]] = {
+    "pos_err_mean_mm": ("mm", False, 2),
+    "pos_err_max_mm": ("mm", False, 2),
+    "ori_err_mean_deg": ("deg", False, 2),
+    "reachability": ("", True, 4),
+    "limit_violations": ("", False, 2),
+}
+ROBOT_LABEL_FIELDS: tuple[str, ...] = ("arm", "control_rate_hz")
+# Fields that every row of one line must share (missing fields read as null).
+CONSISTENT = ("method_version", "protocol_version", "protocol_hash", "metric_versions", "dataset_hash", "seed",
+              "calibration_hash", "brush_hash", "encoder_version", "split_ids_hash", "is_reference", "synthetic")
+FILES = {"md": "README.md", "tex": "leaderboard.tex", "html": "index.html", "csv": "leaderboard.csv"}
 
 
 def bootstrap_ci(values: Sequence[float], *, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
@@ -63,7 +103,7 @@ def bootstrap_ci(values: Sequence[float], *, n_boot: int = 2000, seed: int = 0, 
 
 @dataclass(frozen=True)
 class MetricStat:
-    """Mean, 95% interval and number of samples with a value, of one metric in one group."""
+    """Mean, 95% interval and number of samples with a value, of one metric in one line."""
 
     mean: float
     low: float
@@ -73,7 +113,11 @@ class MetricStat:
 
 @dataclass
 class GroupSummary:
-    """One leaderboard line: a (dataset, split, method, protocol, calibration) group."""
+    """One leaderboard line: a (dataset, split, method, protocol, calibration[, arm, rate]) group.
+
+    ``stats`` is keyed by metric name, and ``robot.<field>`` for the robot fields.
+    ``n_expected`` is the run's split size (``split_n`` of its rows; ``n`` when unknown).
+    """
 
     dataset: str
     split: str
@@ -86,16 +130,56 @@ class GroupSummary:
     protocol_version: str
     n: int
     n_failed: int
+    n_expected: int = 0
+    arm: str | None = None
+    control_rate_hz: float | None = None
     stats: dict[str, MetricStat] = field(default_factory=dict)
 
     @property
+    def family(self) -> str:
+        """"forward", "robot" or "ink" (the /m and /s protocols)."""
+        if self.protocol == "forward" or self.protocol.startswith("forward:"):
+            return "forward"
+        return "robot" if self.protocol == "robot" else "ink"
+
+    @property
     def label(self) -> str:
+        """The line's name: ``method/protocol`` [(calibration)], the forward model, or method + arm."""
+        if self.family == "forward":
+            model = self.protocol.partition(":")[2] or self.method
+            return model if self.method in (model, "oracle") else f"{model} ({self.method})"
         cal = f" ({self.calibration})" if self.calibration and self.calibration != "sim" else ""
+        if self.family == "robot":
+            rate = f", {self.control_rate_hz:g} Hz" if self.control_rate_hz is not None else ""
+            return f"{self.method} on {self.arm or '?'}{rate}{cal}"
         return f"{self.method}/{self.protocol}{cal}"
+
+    @property
+    def line_key(self) -> tuple:
+        """The line's identity across splits (Table II)."""
+        cal = self.calibration or ""
+        return (self.is_reference, self.method, self.protocol, cal not in ("", "sim"), cal, self.arm or "",
+                -1.0 if self.control_rate_hz is None else self.control_rate_hz)
+
+
+def result_files(paths: Iterable[str | Path]) -> list[Path]:
+    """JSONL files of ``paths``: a folder gives its ``*.jsonl`` (sorted), a file itself."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out += sorted(p.glob("*.jsonl"))
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such results file or folder")
+    return out
 
 
 def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
-    """Rows of every JSONL file (each file once; a truncated last line is dropped with a warning)."""
+    """Rows of every JSONL file (each file once; a truncated last line is dropped with a warning).
+
+    Shard files of one run are simply read together: their rows form one line each.
+    """
     from .evaluate import read_rows
 
     rows: list[dict[str, Any]] = []
@@ -111,24 +195,40 @@ def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     return rows
 
 
+def _robot(r: dict[str, Any]) -> dict[str, Any]:
+    v = r.get("robot")
+    return v if isinstance(v, dict) else {}
+
+
+def _group_key(r: dict[str, Any]) -> tuple:
+    rb = _robot(r) if r.get("protocol") == "robot" else {}
+    rate = rb.get("control_rate_hz")
+    return tuple(r.get(k) for k in GROUP_KEY) + (rb.get("arm"), None if rate is None else float(rate))
+
+
 def _one(rows: list[dict[str, Any]], key: str, where: str) -> Any:
-    vals = {repr(r.get(key)) for r in rows}
+    vals = {json.dumps(r.get(key), sort_keys=True) for r in rows}
     if len(vals) > 1:
         raise ValueError(f"{where}: rows disagree on {key} ({', '.join(sorted(vals))}); they are not comparable")
     return rows[0].get(key)
 
 
-def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int = 0) -> list[GroupSummary]:
-    """Group rows and compute every metric's mean and bootstrap 95% interval.
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
-    Raises ValueError for a sample present twice in one group, or for rows of one group that
-    differ in method version, protocol version or settings, metric versions or dataset hash.
+
+def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int = 0) -> list[GroupSummary]:
+    """Group rows into lines and compute every value's mean and bootstrap 95% interval.
+
+    Raises ValueError for a sample present twice in one line, or for rows of one line that
+    differ in any field of :data:`CONSISTENT` (versions, settings, hashes, seed). Warns
+    when a line covers fewer samples than its split holds.
     """
     from .metrics import METRICS
 
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault(tuple(r.get(k) for k in GROUP_KEY), []).append(r)
+        groups.setdefault(_group_key(r), []).append(r)
     out = []
     for key in sorted(groups, key=lambda k: tuple("" if x is None else str(x) for x in k)):
         g = groups[key]
@@ -137,16 +237,26 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
         if len(set(ids)) != len(ids):
             dup = next(s for s in ids if ids.count(s) > 1)
             raise ValueError(f"{where}: sample {dup!r} appears more than once; merge shards of one run only once")
-        for k in ("method_version", "protocol_version", "protocol_hash", "metric_versions", "dataset_hash", "seed"):
+        for k in CONSISTENT:
             _one(g, k, where)
+        expected = max([int(r["split_n"]) for r in g if isinstance(r.get("split_n"), int)], default=len(g))
+        if expected > len(g):
+            warnings.warn(f"{where}: {len(g)} of {expected} samples have rows (a shard or part of the run is missing)",
+                          stacklevel=2)
         gs = GroupSummary(
             dataset=str(key[0]), split=str(key[1]), method=str(key[2]), protocol=str(key[3]), calibration=key[4],
-            is_reference=bool(_one(g, "is_reference", where)), synthetic=bool(_one(g, "synthetic", where)),
+            is_reference=bool(g[0].get("is_reference")), synthetic=bool(g[0].get("synthetic")),
             method_version=str(g[0].get("method_version")), protocol_version=str(g[0].get("protocol_version")),
-            n=len(g), n_failed=sum(1 for r in g if r.get("failure")),
+            n=len(g), n_failed=sum(1 for r in g if r.get("failure")), n_expected=expected,
+            arm=key[5], control_rate_hz=key[6],
         )
+        values: dict[str, list[float]] = {}
         for name in METRICS:
-            vals = [r["metrics"][name] for r in g if r.get("metrics", {}).get(name) is not None]
+            values[name] = [float(r["metrics"][name]) for r in g if _finite((r.get("metrics") or {}).get(name))]
+        if gs.family == "robot":
+            for f in ROBOT_FIELDS:
+                values[f"robot.{f}"] = [float(_robot(r)[f]) for r in g if _finite(_robot(r).get(f))]
+        for name, vals in values.items():
             if vals:
                 m, lo, hi = bootstrap_ci(vals, n_boot=n_boot, seed=seed)
                 gs.stats[name] = MetricStat(m, lo, hi, len(vals))
@@ -157,173 +267,299 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
 # --------------------------------------------------------------------------- layout
 
 
-def _tables(summary: Sequence[GroupSummary]) -> list[tuple[str, str, bool, list[GroupSummary], list[str]]]:
-    """(dataset, split, synthetic, lines with methods first then references, metric names)."""
-    from .metrics import METRICS
+@dataclass(frozen=True)
+class Column:
+    """A value column: ``key`` into :attr:`GroupSummary.stats`, its title, unit, direction, digits."""
 
-    by: dict[tuple[str, str], list[GroupSummary]] = {}
-    for g in summary:
-        by.setdefault((g.dataset, g.split), []).append(g)
-    out = []
-    for (ds, sp), gs in sorted(by.items()):
-        gs = sorted(gs, key=lambda g: (g.is_reference, g.method, g.protocol, g.calibration or ""))
-        metrics = [m for m in METRICS if any(m in g.stats for g in gs)]
-        out.append((ds, sp, any(g.synthetic for g in gs), gs, metrics))
-    return out
+    key: str
+    title: str
+    unit: str
+    higher_is_better: bool
+    digits: int
 
-
-def _caption(ds: str, sp: str, synthetic: bool) -> str:
-    data = f"CalliTraj-synth (synthetic; dataset {ds})" if synthetic else ds
-    return (f"{data}, split {sp}: mean over samples [bootstrap 95% interval]; "
-            "n samples, failed samples have no metric values; references set apart")
+    def header(self, tex: bool = False) -> str:
+        arrow = ("$\\uparrow$" if self.higher_is_better else "$\\downarrow$") if tex else ("↑" if self.higher_is_better else "↓")
+        unit = f" ({self.unit})" if self.unit else ""
+        return f"{_tex_escape(self.title) if tex else self.title}{unit} {arrow}"
 
 
-def _digits(name: str) -> int:
-    from .metrics import METRICS
+@dataclass
+class Table:
+    """One table: a title, a caption, column groups (title, columns) and lines.
 
-    return 2 if METRICS[name].unit else 4
+    ``lines`` holds, per line, its label, whether it is a reference, and per column group
+    the :class:`GroupSummary` giving its cells (None: no row of that line in that group).
+    """
+
+    name: str
+    title: str
+    caption: str
+    groups: list[tuple[str, list[Column]]]
+    lines: list[tuple[str, bool, list[GroupSummary | None]]]
 
 
-def _best(gs: list[GroupSummary], name: str) -> float | None:
-    from .metrics import METRICS
-
-    vals = [g.stats[name].mean for g in gs if not g.is_reference and name in g.stats]
-    if not vals:
-        return None
-    return max(vals) if METRICS[name].higher_is_better else min(vals)
+_TITLES = {"iou": "mIoU", "cldice": "clDice", "psnr": "PSNR", "enc": "Enc", "xyz_cosine": "cosine", "rmse": "RMSE",
+           "frechet": "Fréchet", "orientation_mae": "orient. MAE"}
 
 
-def _header(name: str, tex: bool = False) -> str:
+def _metric_column(name: str) -> Column:
     from .metrics import METRICS
 
     s = METRICS[name]
-    arrow = ("$\\uparrow$" if s.higher_is_better else "$\\downarrow$") if tex else ("↑" if s.higher_is_better else "↓")
-    unit = f" ({s.unit})" if s.unit else ""
-    name = name.replace("_", "\\_") if tex else name
-    return f"{name}{unit} {arrow}"
+    return Column(name, _TITLES.get(name, name), s.unit, s.higher_is_better, 2 if s.unit else 4)
 
 
-def _cell(g: GroupSummary, name: str, best: float | None) -> tuple[str, bool]:
-    st = g.stats.get(name)
-    if st is None:
-        return "–", False
-    d = _digits(name)
-    text = f"{st.mean:.{d}f} [{st.low:.{d}f}, {st.high:.{d}f}]"
-    return text, (best is not None and not g.is_reference and f"{st.mean:.{d}f}" == f"{best:.{d}f}")
+def _robot_column(f: str) -> Column:
+    unit, hib, d = ROBOT_FIELDS[f]
+    return Column(f"robot.{f}", f.replace("_mm", "").replace("_deg", ""), unit, hib, d)
 
 
-def _name(g: GroupSummary) -> str:
-    return g.label + (" (reference)" if g.is_reference else "")
+def _present(gs: Sequence[GroupSummary], names: Iterable[str]) -> list[Column]:
+    from .metrics import METRICS
+
+    return [_metric_column(n) for n in names if n in METRICS and any(n in g.stats for g in gs)]
 
 
-def to_markdown(summary: Sequence[GroupSummary]) -> str:
-    """Markdown tables, one per (dataset, split)."""
-    parts = []
-    for ds, sp, syn, gs, metrics in _tables(summary):
-        lines = [f"**{_caption(ds, sp, syn)}**", "",
-                 "| Method | n | failed | " + " | ".join(_header(m) for m in metrics) + " |",
-                 "|---|---:|---:|" + "---:|" * len(metrics)]
-        best = {m: _best(gs, m) for m in metrics}
-        sep_done = False
-        for g in gs:
-            if g.is_reference and not sep_done and any(not x.is_reference for x in gs):
-                lines.append("| *references* | | |" + " |" * len(metrics))
-            sep_done = sep_done or g.is_reference
-            cells = []
-            for m in metrics:
-                t, b = _cell(g, m, best[m])
-                cells.append(f"**{t}**" if b else t)
-            lines.append(f"| {_name(g)} | {g.n} | {g.n_failed} | " + " | ".join(cells) + " |")
+def _data_label(ds: str, synthetic: bool) -> str:
+    return f"CalliTraj-synth (synthetic; dataset {ds})" if synthetic else ds
+
+
+def _sort_lines(gs: Iterable[GroupSummary]) -> list[GroupSummary]:
+    return sorted(gs, key=lambda g: g.line_key)
+
+
+def _per_split_tables(name: str, title: str, gs: Sequence[GroupSummary], cols_of: Any) -> list[Table]:
+    by: dict[tuple[str, str], list[GroupSummary]] = {}
+    for g in gs:
+        by.setdefault((g.dataset, g.split), []).append(g)
+    out = []
+    for (ds, sp), lines in sorted(by.items()):
+        cols = cols_of(lines)
+        if not cols and name == "III":
+            continue  # no trajectory metric applies (no recorded trajectories)
+        if not cols:  # every sample failed: the line still shows its counts
+            cols = [_metric_column(m) for m in ("iou", "cldice", "psnr")]
+        lines = _sort_lines(lines)
+        syn = any(g.synthetic for g in lines)
+        out.append(Table(name, f"{title}: {_data_label(ds, syn)}, split {sp}",
+                         f"{_data_label(ds, syn)}, split {sp}", [("", cols)],
+                         [(g.label, g.is_reference, [g]) for g in lines]))
+    return out
+
+
+def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
+    """The paper's layouts from a summary (see the module docstring), in order I, II, III, IV, all metrics."""
+    from .metrics import METRICS
+
+    fwd = [g for g in summary if g.family == "forward"]
+    robot = [g for g in summary if g.family == "robot"]
+    ink = [g for g in summary if g.family == "ink"]
+    tables = _per_split_tables("I", "Table I. Forward models", fwd,
+                               lambda ls: _present(ls, [m for m in METRICS if METRICS[m].kind == "image"]))
+    t2 = [g for g in ink if g.split in FONT_SPLITS or g.split == "collected"]
+    if t2:
+        keys = sorted({(g.dataset, g.split) for g in t2},
+                      key=lambda k: (FONT_SPLITS.index(k[1]) if k[1] in FONT_SPLITS else len(FONT_SPLITS), k[0]))
+        cols = _present(t2, INK_COLUMNS)
+        if cols:
+            groups, by_key = [], {}
+            for ds, sp in keys:
+                syn = any(g.synthetic for g in t2 if (g.dataset, g.split) == (ds, sp))
+                groups.append((sp if sp in FONT_SPLITS else f"{sp} ({'CalliTraj-synth ' if syn else ''}{ds})", cols))
+            for g in t2:
+                by_key.setdefault(g.line_key, {})[(g.dataset, g.split)] = g
+            lines = []
+            for lk in sorted(by_key):
+                cells = [by_key[lk].get(k) for k in keys]
+                any_g = next(c for c in cells if c is not None)
+                lines.append((any_g.label, any_g.is_reference, cells))
+            tables.append(Table("II", "Table II. Ink of /m and /s renders per script set and collected",
+                                "one column group per split", groups, lines))
+    tables += _per_split_tables("III", "Table III. Trajectories", [g for g in ink if g.split == "collected"],
+                                lambda ls: _present(ls, TRAJ_COLUMNS))
+    tables += _per_split_tables(
+        "IV", "Table IV. Robot execution", robot,
+        lambda ls: _present(ls, [m for m in METRICS if METRICS[m].kind == "image"])
+        + [_robot_column(f) for f in ROBOT_FIELDS if any(f"robot.{f}" in g.stats for g in ls)])
+    # Never empty: a line whose every sample failed still shows its counts.
+    tables += _per_split_tables("all", "All metrics", ink, lambda ls: _present(ls, METRICS) or [
+        _metric_column(m) for m in METRICS if METRICS[m].kind == "image"])
+    return tables
+
+
+def _fmt(st: MetricStat, d: int) -> str:
+    return f"{st.mean:.{d}f} [{st.low:.{d}f}, {st.high:.{d}f}]"
+
+
+def _best(t: Table, gi: int, c: Column) -> str | None:
+    vals = [cells[gi].stats[c.key].mean for _, ref, cells in t.lines
+            if not ref and cells[gi] is not None and c.key in cells[gi].stats]
+    if not vals:
+        return None
+    return f"{(max(vals) if c.higher_is_better else min(vals)):.{c.digits}f}"
+
+
+def _count(g: GroupSummary | None) -> str:
+    if g is None:
+        return "–"
+    n = f"{g.n}" if g.n >= g.n_expected else f"{g.n} of {g.n_expected}"
+    return f"{n} ({g.n_failed})"
+
+
+def _cells(t: Table) -> list[tuple[str, bool, list[tuple[str, bool]]]]:
+    """Per line: label, reference flag, and per column (count columns included) (text, bold)."""
+    best = {(gi, c.key): _best(t, gi, c) for gi, (_, cols) in enumerate(t.groups) for c in cols}
+    out = []
+    for label, ref, cells in t.lines:
+        row: list[tuple[str, bool]] = []
+        for gi, (_, cols) in enumerate(t.groups):
+            g = cells[gi]
+            row.append((_count(g), False))
+            for c in cols:
+                st = g.stats.get(c.key) if g is not None else None
+                if st is None:
+                    row.append(("–", False))
+                else:
+                    row.append((_fmt(st, c.digits), not ref and f"{st.mean:.{c.digits}f}" == best[(gi, c.key)]))
+        out.append((label + (" (reference)" if ref else ""), ref, row))
+    return out
+
+
+def _headers(t: Table, tex: bool = False) -> list[str]:
+    hs = []
+    for gt, cols in t.groups:
+        pre = f"{_tex_escape(gt) if tex else gt}: " if gt else ""
+        hs.append(f"{pre}n (failed)")
+        hs += [f"{pre}{c.header(tex)}" for c in cols]
+    return hs
+
+
+def _caption(t: Table) -> str:
+    return (f"{t.caption}. Mean over samples [percentile bootstrap 95% interval]; n (failed): samples with a row "
+            "(failed ones have no values and are counted); best method value bold; references set apart")
+
+
+def to_markdown(summary: Sequence[GroupSummary], *, preamble: str = "") -> str:
+    """Markdown: an optional ``preamble``, then each table with a heading and caption."""
+    parts = [preamble.rstrip() + "\n"] if preamble else []
+    for t in build_tables(summary):
+        heads = _headers(t)
+        lines = [f"### {t.title}", "", f"*{_caption(t)}*", "",
+                 "| Method | " + " | ".join(heads) + " |", "|---|" + "---:|" * len(heads)]
+        sep = False
+        for label, ref, row in _cells(t):
+            if ref and not sep and any(not r for _, r, _ in t.lines):
+                lines.append("| *references* |" + " |" * len(heads))
+            sep = sep or ref
+            lines.append(f"| {label} | " + " | ".join(f"**{x}**" if b else x for x, b in row) + " |")
         parts.append("\n".join(lines) + "\n")
     return "\n".join(parts)
 
 
 def _tex_escape(s: str) -> str:
-    for a, b in (("\\", "\\textbackslash{}"), ("&", "\\&"), ("%", "\\%"), ("_", "\\_"), ("#", "\\#"), ("$", "\\$")):
+    for a, b in (("\\", "\\textbackslash{}"), ("&", "\\&"), ("%", "\\%"), ("_", "\\_"), ("#", "\\#"), ("$", "\\$"),
+                 ("–", "--"), ("é", "\\'e")):
         s = s.replace(a, b)
     return s
 
 
 def to_latex(summary: Sequence[GroupSummary]) -> str:
-    """LaTeX tables (booktabs), one ``table`` per (dataset, split)."""
+    """LaTeX tables (booktabs), one ``table`` each."""
     parts = []
-    for ds, sp, syn, gs, metrics in _tables(summary):
-        best = {m: _best(gs, m) for m in metrics}
-        lines = ["\\begin{table}[t]", "\\centering", f"\\caption{{{_tex_escape(_caption(ds, sp, syn))}}}",
-                 "\\begin{tabular}{l" + "r" * (2 + len(metrics)) + "}", "\\toprule",
-                 "Method & n & failed & " + " & ".join(_header(m, tex=True) for m in metrics) + " \\\\", "\\midrule"]
-        sep_done = False
-        for g in gs:
-            if g.is_reference and not sep_done and any(not x.is_reference for x in gs):
+    for t in build_tables(summary):
+        heads = _headers(t, tex=True)
+        lines = ["\\begin{table}[t]", "\\centering", f"\\caption{{{_tex_escape(t.title + '. ' + _caption(t))}}}",
+                 "\\begin{tabular}{l" + "r" * len(heads) + "}", "\\toprule",
+                 "Method & " + " & ".join(heads) + " \\\\", "\\midrule"]
+        sep = False
+        for label, ref, row in _cells(t):
+            if ref and not sep and any(not r for _, r, _ in t.lines):
                 lines.append("\\midrule")
-            sep_done = sep_done or g.is_reference
-            cells = []
-            for m in metrics:
-                t, b = _cell(g, m, best[m])
-                t = "--" if t == "–" else t
-                cells.append(f"\\textbf{{{t}}}" if b else t)
-            lines.append(f"{_tex_escape(_name(g))} & {g.n} & {g.n_failed} & " + " & ".join(cells) + " \\\\")
+            sep = sep or ref
+            cells = [f"\\textbf{{{_tex_escape(x)}}}" if b else _tex_escape(x) for x, b in row]
+            lines.append(f"{_tex_escape(label)} & " + " & ".join(cells) + " \\\\")
         lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
         parts.append("\n".join(lines) + "\n")
     return "\n".join(parts)
 
 
 def to_html(summary: Sequence[GroupSummary]) -> str:
-    """A static HTML page with one table per (dataset, split)."""
+    """A static HTML page with every table."""
     out = ["<!DOCTYPE html>", "<html><head><meta charset=\"utf-8\"><title>callibench leaderboard</title>",
-           "<style>table{border-collapse:collapse;margin:1em 0}td,th{padding:2px 8px;border-bottom:1px solid #ccc;"
-           "text-align:right}td:first-child,th:first-child{text-align:left}tr.ref td{color:#555;font-style:italic}"
-           "tr.sep td{border-top:2px solid #000}caption{text-align:left;font-weight:bold}</style></head><body>",
+           "<style>body{font-family:sans-serif}table{border-collapse:collapse;margin:1em 0}td,th{padding:2px 8px;"
+           "border-bottom:1px solid #ccc;text-align:right}td:first-child,th:first-child{text-align:left}"
+           "tr.ref td{color:#555;font-style:italic}tr.sep td{border-top:2px solid #000}"
+           "caption{text-align:left;font-size:90%;caption-side:bottom}</style></head><body>",
            "<h1>callibench leaderboard</h1>"]
-    for ds, sp, syn, gs, metrics in _tables(summary):
-        best = {m: _best(gs, m) for m in metrics}
-        out.append(f"<table><caption>{html.escape(_caption(ds, sp, syn))}</caption>")
-        out.append("<tr><th>Method</th><th>n</th><th>failed</th>" + "".join(f"<th>{html.escape(_header(m))}</th>" for m in metrics) + "</tr>")
-        sep_done = False
-        for g in gs:
+    for t in build_tables(summary):
+        out.append(f"<h2>{html.escape(t.title)}</h2>")
+        out.append(f"<table><caption>{html.escape(_caption(t))}</caption>")
+        out.append("<tr><th>Method</th>" + "".join(f"<th>{html.escape(h)}</th>" for h in _headers(t)) + "</tr>")
+        sep = False
+        for label, ref, row in _cells(t):
             cls = []
-            if g.is_reference:
+            if ref:
                 cls.append("ref")
-                if not sep_done and any(not x.is_reference for x in gs):
+                if not sep and any(not r for _, r, _ in t.lines):
                     cls.append("sep")
-                sep_done = True
-            cells = []
-            for m in metrics:
-                t, b = _cell(g, m, best[m])
-                cells.append(f"<td><b>{html.escape(t)}</b></td>" if b else f"<td>{html.escape(t)}</td>")
+                sep = True
+            cells = "".join(f"<td><b>{html.escape(x)}</b></td>" if b else f"<td>{html.escape(x)}</td>" for x, b in row)
             attr = f" class=\"{' '.join(cls)}\"" if cls else ""
-            out.append(f"<tr{attr}><td>{html.escape(_name(g))}</td><td>{g.n}</td><td>{g.n_failed}</td>{''.join(cells)}</tr>")
+            out.append(f"<tr{attr}><td>{html.escape(label)}</td>{cells}</tr>")
         out.append("</table>")
     out.append("</body></html>")
     return "\n".join(out) + "\n"
 
 
 def to_csv(summary: Sequence[GroupSummary]) -> str:
-    """Long-format CSV: one line per (group, metric) with mean, interval and counts."""
+    """Long-format CSV: one line per (line, value) with mean, interval and counts."""
     import csv
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["dataset", "split", "synthetic", "method", "method_version", "protocol", "protocol_version",
-                "calibration", "is_reference", "n", "n_failed", "metric", "mean", "ci_low", "ci_high", "n_valid"])
-    for _, _, _, gs, metrics in _tables(summary):
-        for g in gs:
-            for m in metrics:
-                st = g.stats.get(m)
-                vals = [f"{st.mean:.6g}", f"{st.low:.6g}", f"{st.high:.6g}", st.n] if st else ["", "", "", 0]
-                w.writerow([g.dataset, g.split, int(g.synthetic), g.method, g.method_version, g.protocol,
-                            g.protocol_version, g.calibration or "", int(g.is_reference), g.n, g.n_failed, m, *vals])
+                "calibration", "arm", "control_rate_hz", "is_reference", "n", "n_expected", "n_failed", "metric",
+                "mean", "ci_low", "ci_high", "n_valid"])
+    for g in sorted(summary, key=lambda g: (g.dataset, g.split) + g.line_key):
+        for m, st in sorted(g.stats.items()):
+            w.writerow([g.dataset, g.split, int(g.synthetic), g.method, g.method_version, g.protocol,
+                        g.protocol_version, g.calibration or "", g.arm or "",
+                        "" if g.control_rate_hz is None else f"{g.control_rate_hz:g}", int(g.is_reference),
+                        g.n, g.n_expected, g.n_failed, m, f"{st.mean:.6g}", f"{st.low:.6g}", f"{st.high:.6g}", st.n])
     return buf.getvalue()
 
 
 FORMATS = {"md": to_markdown, "tex": to_latex, "html": to_html, "csv": to_csv}
 
 
-def render_tables(summary: Sequence[GroupSummary], fmt: str) -> str:
-    """The tables in format ``fmt`` ("md", "tex", "html" or "csv")."""
+def render_tables(summary: Sequence[GroupSummary], fmt: str, **kw: Any) -> str:
+    """The tables in format ``fmt`` ("md", "tex", "html" or "csv"); ``kw`` goes to :func:`to_markdown`."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; have {', '.join(FORMATS)}")
-    return FORMATS[fmt](summary)
+    return FORMATS[fmt](summary, **kw) if fmt == "md" else FORMATS[fmt](summary)
+
+
+def markdown_preamble(files: Sequence[Path], n_rows: int, base: Path | None = None) -> str:
+    """The heading of ``leaderboard/README.md``: where the rows come from and how to rebuild."""
+    names = [p.relative_to(base).as_posix() if base is not None and p.is_relative_to(base) else p.name for p in files]
+    return ("# callibench leaderboard\n\n"
+            f"Built by `callibench leaderboard` from {n_rows} stored result rows in {len(files)} files "
+            "(never by rerunning a method); the committed rows are rebuilt with `bash leaderboard/make.sh --rerun`, "
+            "the tables alone with `bash leaderboard/make.sh`.\n\n"
+            + "".join(f"- `{n}`\n" for n in names))
+
+
+def write_all(summary: Sequence[GroupSummary], out_dir: str | Path, *, preamble: str = "") -> list[Path]:
+    """Write README.md (Markdown), leaderboard.tex, index.html and leaderboard.csv into ``out_dir``."""
+    from .atomic import atomic_write_text
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fmt, name in FILES.items():
+        atomic_write_text(out_dir / name, render_tables(summary, fmt, **({"preamble": preamble} if fmt == "md" else {})))
+        paths.append(out_dir / name)
+    return paths
 
 
 def plot_bars(summary: Sequence[GroupSummary], metric: str, path: str | Path) -> None:
@@ -339,13 +575,15 @@ def plot_bars(summary: Sequence[GroupSummary], metric: str, path: str | Path) ->
     from .metrics import get_metric
 
     spec = get_metric(metric)
-    tables = [t for t in _tables(summary) if metric in t[4]]
-    if not tables:
+    by: dict[tuple[str, str], list[GroupSummary]] = {}
+    for g in summary:
+        if metric in g.stats:
+            by.setdefault((g.dataset, g.split), []).append(g)
+    if not by:
         warnings.warn(f"no values of {metric!r} to plot", stacklevel=2)
-        tables = []
-    fig, axes = plt.subplots(1, max(1, len(tables)), figsize=(3.2 * max(1, len(tables)) + 1, 3.2), squeeze=False)
-    for ax, (ds, sp, syn, gs, _) in zip(axes[0], tables):
-        gs = [g for g in gs if metric in g.stats]
+    fig, axes = plt.subplots(1, max(1, len(by)), figsize=(3.2 * max(1, len(by)) + 1, 3.2), squeeze=False)
+    for ax, ((ds, sp), gs) in zip(axes[0], sorted(by.items())):
+        gs = _sort_lines(gs)
         m = np.array([g.stats[metric].mean for g in gs])
         err = np.array([[g.stats[metric].mean - g.stats[metric].low for g in gs],
                         [g.stats[metric].high - g.stats[metric].mean for g in gs]])
@@ -354,9 +592,111 @@ def plot_bars(summary: Sequence[GroupSummary], metric: str, path: str | Path) ->
             if g.is_reference:
                 b.set_hatch("//")
         ax.set_xticks(range(len(gs)), [g.label for g in gs], rotation=30, ha="right", fontsize=8)
-        ax.set_title(f"{'CalliTraj-synth ' if syn else ''}{sp}", fontsize=9)
+        ax.set_title(f"{'CalliTraj-synth ' if any(g.synthetic for g in gs) else ''}{sp}", fontsize=9)
         ax.set_ylabel(f"{metric}{' (' + spec.unit + ')' if spec.unit else ''} {'↑' if spec.higher_is_better else '↓'}")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, metadata={"Software": None} if str(path).endswith(".png") else None)
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _path_xy(pred: Any) -> list[np.ndarray]:
+    """Pen-down pieces (M, 2) mm of a prediction: a Centerline's strokes, a Trajectory's contact frames."""
+    from .trajectory import Centerline
+
+    if isinstance(pred, Centerline):
+        return [np.asarray(s, float) for s in pred.strokes]
+    down = pred.contact if pred.contact is not None else pred.pos[:, 2] < 0.0
+    down = np.asarray(down, bool)
+    pieces, start = [], None
+    for k, d in enumerate(np.append(down, False)):
+        if d and start is None:
+            start = k
+        elif not d and start is not None:
+            if k - start >= 2:
+                pieces.append(pred.pos[start:k, :2])
+            start = None
+    return pieces
+
+
+def plot_figures(rows: Sequence[dict[str, Any]], results_dir: str | Path, out_dir: str | Path, *,
+                 n_samples: int = 4) -> list[Path]:
+    """Fig. 5-style figures from saved predictions, one PNG per (dataset, split).
+
+    Columns: the input ink, then each /s line's render (grey) with its pen-down path coloured
+    by writing progress (viridis, 0 = first point, 1 = last, over the whole character).
+    Rows: the first ``n_samples`` sample ids (sorted) that every /s line of the split scored
+    without failure, on the default Canvas (80 mm cell). Predictions are read from ``row["prediction"]`` relative to
+    ``results_dir`` (the results files' folder). Returns the written paths
+    (``<dataset>__<split>.png``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from .canvas import DEFAULT_CANVAS
+    from .evaluate import _safe, load_saved_prediction
+
+    size = DEFAULT_CANVAS.size_mm  # predictions are in paper-frame mm of the default cell
+
+    results_dir, out_dir = Path(results_dir), Path(out_dir)
+    by: dict[tuple[str, str], dict[str, dict[str, dict[str, Any]]]] = {}
+    for r in rows:
+        if r.get("protocol") != "s" or r.get("failure") or not r.get("prediction"):
+            continue
+        label = GroupSummary(str(r["dataset"]), str(r["split"]), str(r["method"]), "s", r.get("calibration"),
+                             bool(r.get("is_reference")), bool(r.get("synthetic")), "", "", 0, 0).label
+        by.setdefault((str(r["dataset"]), str(r["split"])), {}).setdefault(label, {})[r["sample_id"]] = r
+    written = []
+    for (ds, sp), lines in sorted(by.items()):
+        labels = sorted(lines, key=lambda lb: (bool(next(iter(lines[lb].values())).get("is_reference")), lb))
+        common = sorted(set.intersection(*(set(v) for v in lines.values())))[:n_samples]
+        if not common:
+            continue
+        fig, axes = plt.subplots(len(common), 1 + len(labels), figsize=(2.0 * (1 + len(labels)), 2.0 * len(common)),
+                                 squeeze=False)
+        for i, sid in enumerate(common):
+            inp = None
+            for j, lb in enumerate(labels):
+                pred, rend, inp_j = load_saved_prediction(results_dir / lines[lb][sid]["prediction"])
+                inp = inp if inp is not None else inp_j
+                ax = axes[i, j + 1]
+                if rend is not None:
+                    ax.imshow(1.0 - rend, cmap="gray", vmin=0, vmax=1, extent=(0, size, 0, size))
+                pieces = _path_xy(pred)
+                total = sum(len(p) for p in pieces)
+                k0 = 0
+                for p in pieces:
+                    segs = np.stack([p[:-1], p[1:]], axis=1)
+                    prog = (k0 + np.arange(len(p) - 1)) / max(total - 1, 1)
+                    ax.add_collection(LineCollection(segs, array=prog, cmap="viridis", norm=plt.Normalize(0, 1),
+                                                     linewidths=1.2))
+                    k0 += len(p)
+                if i == 0:
+                    ax.set_title(lb, fontsize=8)
+            ax = axes[i, 0]
+            if inp is not None:
+                ax.imshow(1.0 - inp, cmap="gray", vmin=0, vmax=1, extent=(0, size, 0, size))
+            ax.set_ylabel(sid, fontsize=6)
+            if i == 0:
+                ax.set_title("input ink", fontsize=8)
+        for ax in axes.ravel():
+            ax.set_xlim(0, size)
+            ax.set_ylim(0, size)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_aspect("equal")
+        fig.suptitle(f"{_data_label(ds, any(next(iter(v.values())).get('synthetic') for v in lines.values()))}, "
+                     f"split {sp}: /s renders, path coloured by writing progress", fontsize=8)
+        fig.tight_layout()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path = out_dir / f"{_safe(ds)}__{_safe(sp)}.png"
+        fig.savefig(path, dpi=110, metadata={"Software": None})
+        plt.close(fig)
+        written.append(path)
+    return written

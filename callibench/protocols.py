@@ -17,12 +17,13 @@ methods can be scored under /m.
   ``lift_mm`` at the end and moves through the air to the next stroke; the whole path is
   travelled at ``speed_mm_s`` (40 mm/s) and sampled at ``rate_hz`` (so 0.17 mm a frame).
 
-The calibration (:class:`WidthDepthCalibration`) follows CalliRewrite's procedure on our
-simulator: a vertical brush writes a straight stroke at each of a range of press depths,
-the width of the ink band is measured, and the table is inverted by interpolation. The
-default table ``callibench/assets/calibration_sim.json`` is made by
-``scripts/calibrate_width_depth.py`` for the default :class:`~callibench.sim.BrushParams`
-and records that brush's hash; for any other brush it is fitted on the fly.
+The calibrations are the width -> tip-height maps of :mod:`callibench.sim.calibration`
+(one source, regenerated with ``python -m callibench.sim.calibration --write``): ``sim``
+(default) follows CalliRewrite's procedure on our default brush (straight strokes at fixed
+press depths, widths measured, made monotone, inverted piecewise-linearly), and
+``callirewrite`` is CalliRewrite's published curve rescaled to our brush. A brush other than
+the default gets its ``sim`` table measured on the fly (:func:`load_calibration`). Rows made
+with a calibration record its name and :func:`calibration_hash`.
 
 Protocol settings are frozen dataclasses with a ``version``; every result row records
 ``to_dict()`` and ``settings_hash()`` so rows made under different settings never mix.
@@ -36,12 +37,12 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
-from pathlib import Path
 from typing import Any, Union
 
 import numpy as np
 
 from .canvas import DEFAULT_CANVAS, Canvas
+from .sim.calibration import WidthDepthMap
 from .trajectory import Centerline, Trajectory, arc_length
 
 __all__ = [
@@ -52,10 +53,8 @@ __all__ = [
     "CALIBRATIONS",
     "get_protocol",
     "brush_hash",
-    "WidthDepthCalibration",
-    "fit_calibration",
+    "calibration_hash",
     "load_calibration",
-    "calibration_path",
     "render_centerline",
     "centerline_to_trajectory",
     "resample_for_simulation",
@@ -63,9 +62,7 @@ __all__ = [
     "render",
 ]
 
-ASSETS = Path(__file__).resolve().parent / "assets"
-CALIBRATIONS: tuple[str, ...] = ("sim",)  # names with a table callibench/assets/calibration_<name>.json
-CALIBRATION_FORMAT = 1
+CALIBRATIONS: tuple[str, ...] = ("sim", "callirewrite")  # the maps of callibench.sim.calibration.width_map
 VERTICAL = np.array([0.0, 0.0, 0.0, 1.0])  # identity quaternion xyzw: the brush stands upright
 
 
@@ -120,12 +117,12 @@ class ProtocolS:
         speed_mm_s: writing speed of a Centerline converted to a trajectory, mm/s (pen-down
             and air moves alike).
         lift_mm: tip height between strokes of a converted Centerline, mm.
-        calibration: width -> depth table used for Centerlines (see :data:`CALIBRATIONS`).
+        calibration: width -> tip-height map used for Centerlines (see :data:`CALIBRATIONS`).
         brush: the simulator's BrushParams (default brush when None).
     """
 
     name: str = field(default="s", init=False)
-    version: str = field(default="1", init=False)
+    version: str = field(default="2", init=False)
     rate_hz: float = 240.0
     max_step_mm: float = 0.3
     speed_mm_s: float = 40.0
@@ -217,54 +214,6 @@ def render_centerline(cl: Centerline, canvas: Canvas = DEFAULT_CANVAS, edge_px: 
 # --------------------------------------------------------------------------- calibration
 
 
-@dataclass(frozen=True)
-class WidthDepthCalibration:
-    """A width -> press depth table for a vertical brush.
-
-    Attributes:
-        name: calibration name ("sim", ...).
-        depths_mm: (K,) press depths, increasing, mm (tip below the paper).
-        widths_mm: (K,) measured full ink widths at those depths, mm.
-        brush_hash: :func:`brush_hash` of the brush it was fitted on.
-        procedure: one line on how it was made.
-    """
-
-    name: str
-    depths_mm: tuple[float, ...]
-    widths_mm: tuple[float, ...]
-    brush_hash: str
-    procedure: str = ""
-
-    def depth_for_width(self, width_mm: np.ndarray) -> np.ndarray:
-        """Press depth (same shape) in mm for full widths in mm, by linear interpolation.
-
-        The table is made monotone first (running maximum of widths; later depths whose
-        width does not grow are dropped). Width 0 maps to depth 0 (the tip just touches);
-        widths beyond the table clamp to its deepest entry.
-        """
-        d = np.asarray(self.depths_mm, dtype=np.float64)
-        w = np.maximum.accumulate(np.asarray(self.widths_mm, dtype=np.float64))
-        keep = np.concatenate([[True], np.diff(w) > 1e-9])
-        d, w = np.concatenate([[0.0], d[keep]]), np.concatenate([[0.0], w[keep]])
-        return np.interp(np.asarray(width_mm, dtype=np.float64), w, d)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"format": CALIBRATION_FORMAT, **asdict(self), "depths_mm": list(self.depths_mm), "widths_mm": list(self.widths_mm)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "WidthDepthCalibration":
-        if d.get("format") != CALIBRATION_FORMAT:
-            raise ValueError(f"calibration table format {d.get('format')!r}; expected {CALIBRATION_FORMAT}")
-        return cls(d["name"], tuple(map(float, d["depths_mm"])), tuple(map(float, d["widths_mm"])), d["brush_hash"], d.get("procedure", ""))
-
-
-DEFAULT_DEPTHS_MM: tuple[float, ...] = tuple(np.round(np.r_[np.arange(0.25, 4.0, 0.25), np.arange(4.0, 8.01, 0.5)], 2).tolist())
-CAL_STROKE_MM = 24.0  # length of each calibration stroke, mm
-# The simulator's ink is nearly binary per pixel, so widths are measured on a fine grid
-# (0.078 mm px) rather than the 0.31 mm px of the default canvas.
-CAL_CANVAS = Canvas(size_mm=40.0, px=512)
-
-
 def _sample_path(xyz: np.ndarray, step_mm: float, speed_mm_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Points equally spaced by at most ``step_mm`` along a 3D polyline (N, 3) mm, all
     corners kept, and their times (s) at constant ``speed_mm_s``."""
@@ -287,88 +236,53 @@ def _stroke_path(xy: np.ndarray, z: np.ndarray, lift_mm: float) -> np.ndarray:
     return np.vstack([[xy[0, 0], xy[0, 1], lift_mm], np.column_stack([xy, z]), [xy[-1, 0], xy[-1, 1], lift_mm]])
 
 
-def fit_calibration(
-    brush: Any = None,
-    *,
-    depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM,
-    canvas: Canvas = CAL_CANVAS,
-    rate_hz: float = 240.0,
-    speed_mm_s: float = 40.0,
-    seed: int = 0,
-    name: str = "sim",
-) -> WidthDepthCalibration:
-    """Fit the width -> depth table on the particle simulator (CalliRewrite's procedure).
-
-    For each depth a vertical brush descends 2 mm onto the paper, writes a straight
-    horizontal stroke of 24 mm at that constant depth at ``speed_mm_s`` and lifts; the
-    width is the ink coverage summed down each image column (times mm per px), averaged
-    over the middle half of the stroke, where the footprint is steady. All depths are
-    simulated in one batch with one brush (``seed``).
-    """
-    from .sim import simulate_batch
-
-    brush = brush if brush is not None else _default_brush()
-    y, x0 = canvas.size_mm / 2.0, (canvas.size_mm - CAL_STROKE_MM) / 2.0
-    trajs = []
-    for d in depths_mm:
-        path = _stroke_path(np.array([[x0, y], [x0 + CAL_STROKE_MM, y]]), np.array([-d, -d]), 2.0)
-        pos, t = _sample_path(path, speed_mm_s / rate_hz, speed_mm_s)
-        trajs.append(Trajectory(t, pos, np.repeat(VERTICAL[None], len(t), 0)))
-    results = simulate_batch(trajs, brush, canvas, seed)
-    u = canvas.mm_to_px(np.array([[x0 + 0.25 * CAL_STROKE_MM, y], [x0 + 0.75 * CAL_STROKE_MM, y]]))[:, 0]
-    cols = slice(int(np.ceil(u[0])), int(np.floor(u[1])))
-    widths = tuple(float(r.ink[:, cols].sum(axis=0).mean() * canvas.mm_per_px) for r in results)
-    return WidthDepthCalibration(
-        name=name,
-        depths_mm=tuple(float(d) for d in depths_mm),
-        widths_mm=widths,
-        brush_hash=brush_hash(brush),
-        procedure=(
-            f"vertical brush, straight {CAL_STROKE_MM:g} mm stroke at constant depth, {speed_mm_s:g} mm/s, "
-            f"{rate_hz:g} Hz, seed {seed}; width = column-summed coverage over the middle half, canvas "
-            f"{canvas.size_mm:g} mm / {canvas.px} px"
-        ),
-    )
-
-
-def calibration_path(name: str) -> Path:
-    """Where the table of calibration ``name`` is stored (``callibench/assets/calibration_<name>.json``)."""
-    return ASSETS / f"calibration_{name}.json"
+def calibration_hash(cal: WidthDepthMap) -> str:
+    """16-hex-digit hash of a width -> height map (its knots and name), recorded in /s rows."""
+    return _hash(cal.to_dict())
 
 
 @lru_cache(maxsize=8)
-def _fitted_on_the_fly(name: str, brush: Any) -> WidthDepthCalibration:
-    return fit_calibration(brush, name=name)
+def _fitted_on_the_fly(name: str, brush_key: str, brush: Any) -> WidthDepthMap:
+    from .sim.calibration import CAL_DEPTHS_MM, callirewrite_map, fit_width_map, measure_width_depth
+
+    widths = measure_width_depth(CAL_DEPTHS_MM, brush)
+    sim = fit_width_map(CAL_DEPTHS_MM, widths, "sim", f"fitted on the fly on brush {brush_key}")
+    return sim if name == "sim" else callirewrite_map(float(np.max(widths)))
 
 
-def load_calibration(name: str = "sim", brush: Any = None) -> WidthDepthCalibration:
-    """The calibration ``name`` for ``brush`` (default brush when None).
+def load_calibration(name: str = "sim", brush: Any = None) -> WidthDepthMap:
+    """The width -> tip-height map ``name`` (see :data:`CALIBRATIONS`) for ``brush``.
 
-    The stored table is used when it was fitted on this brush (same :func:`brush_hash`);
-    for another brush the ``sim`` calibration is fitted on the fly (warned, cached for the
-    process), since a table of one brush would give another brush's widths wrong.
+    Delegates to :func:`callibench.sim.calibration.width_map`, whose table was measured on the
+    default :class:`~callibench.sim.BrushParams` (regenerated with
+    ``python -m callibench.sim.calibration --write``). For any other brush (another
+    :func:`brush_hash`) the same measurement runs on the fly (warned, cached per process),
+    since one brush's table would give another brush's widths wrong.
+
+    Returns a :class:`~callibench.sim.calibration.WidthDepthMap`: width (mm) -> z (mm, < 0 pressed).
     """
+    from .sim.calibration import width_map
+
     if name not in CALIBRATIONS:
-        raise ValueError(f"unknown calibration {name!r} (have: {', '.join(CALIBRATIONS)})")
+        close = difflib.get_close_matches(name, CALIBRATIONS, n=2, cutoff=0.4)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise ValueError(f"unknown calibration {name!r}{hint} (have: {', '.join(CALIBRATIONS)})")
     brush = brush if brush is not None else _default_brush()
-    p = calibration_path(name)
-    if p.exists():
-        cal = WidthDepthCalibration.from_dict(json.loads(p.read_text(encoding="utf-8")))
-        if cal.brush_hash == brush_hash(brush):
-            return cal
+    key = brush_hash(brush)
+    if key == brush_hash(_default_brush()):
+        return width_map(name)
     warnings.warn(
-        f"calibration {name!r}: no stored table for brush {brush_hash(brush)} ({p}); fitting one on the fly "
-        "(run scripts/calibrate_width_depth.py to store it)",
+        f"calibration {name!r}: the stored table is for the default brush, not brush {key}; measuring one on the fly",
         stacklevel=2,
     )
-    return _fitted_on_the_fly(name, brush)
+    return _fitted_on_the_fly(name, key, brush)
 
 
 # --------------------------------------------------------------------------- /s
 
 
 def centerline_to_trajectory(
-    cl: Centerline, protocol: ProtocolS, calibration: WidthDepthCalibration | None = None
+    cl: Centerline, protocol: ProtocolS, calibration: WidthDepthMap | None = None
 ) -> Trajectory:
     """A vertical-brush Trajectory that writes ``cl`` (see the module docstring).
 
@@ -379,7 +293,7 @@ def centerline_to_trajectory(
     if len(cl) == 0:
         raise ValueError("cannot convert an empty Centerline (no strokes) into a trajectory")
     cal = calibration if calibration is not None else load_calibration(protocol.calibration, protocol.brush)
-    parts = [_stroke_path(xy, -cal.depth_for_width(w), protocol.lift_mm) for xy, w in cl]
+    parts = [_stroke_path(xy, np.minimum(cal(w), 0.0), protocol.lift_mm) for xy, w in cl]
     pos, t = _sample_path(np.vstack(parts), protocol.speed_mm_s / protocol.rate_hz, protocol.speed_mm_s)
     return Trajectory(t, pos, np.repeat(VERTICAL[None], len(t), 0), pos[:, 2] < 0.0)
 
@@ -413,7 +327,7 @@ def render(
     canvas: Canvas = DEFAULT_CANVAS,
     *,
     seed: int = 0,
-    calibration: WidthDepthCalibration | None = None,
+    calibration: WidthDepthMap | None = None,
 ) -> np.ndarray:
     """Render a prediction under ``protocol`` -> float32 (H, W) coverage in [0, 1].
 

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from pathlib import Path
 
@@ -17,6 +18,9 @@ from callibench.canvas import Canvas
 from callibench.data.demo import write_demo_root
 from callibench.evaluate import (
     PredictionDirMethod,
+    check_results,
+    result_filename,
+    synth_data_root,
     evaluate,
     image_to_coverage,
     load_image_folder,
@@ -27,7 +31,7 @@ from callibench.evaluate import (
 from callibench.methods import Method, get_method
 from callibench.protocols import ProtocolM, ProtocolS
 from callibench.sim import BrushParams
-from callibench.trajectory import Centerline
+from callibench.trajectory import Centerline, Trajectory
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = BrushParams(n_bristles=48, n_particles=10, n_kinematic=2)
@@ -48,7 +52,7 @@ def test_oracle_trajectory_metrics_are_perfect_under_s(root, tmp_path):
     rows = evaluate(get_method("oracle"), src, ProtocolS(brush=TINY), tmp_path / "o.jsonl", limit=2, progress=False)
     assert len(rows) == 2
     for r in rows:
-        assert r["failure"] is None and r["is_reference"] and r["protocol"] == "s" and r["protocol_version"] == "1"
+        assert r["failure"] is None and r["is_reference"] and r["protocol"] == "s" and r["protocol_version"] == "2"
         m = r["metrics"]
         assert m["rmse"] == pytest.approx(0.0, abs=1e-9) and m["orientation_mae"] == pytest.approx(0.0, abs=1e-6)
         assert m["frechet"] == pytest.approx(0.0, abs=1e-9) and m["xyz_cosine"] == pytest.approx(1.0)
@@ -76,57 +80,150 @@ def test_resume_after_a_truncated_last_line(root, tmp_path):
         rows = evaluate(get_method("skeleton"), src, ProtocolM(), part, progress=False)
     ids = [r["sample_id"] for r in rows]
     assert len(ids) == len(set(ids)) == 5
-    strip = lambda rs: sorted(({k: v for k, v in r.items() if k not in ("timings", "prediction")} for r in rs), key=lambda r: r["sample_id"])
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k not in ("timings", "prediction", "limit")} for r in rs), key=lambda r: r["sample_id"])
     assert strip(rows) == strip(ref)
     # A second rerun adds nothing.
     assert len(evaluate(get_method("skeleton"), src, ProtocolM(), part, progress=False)) == 5
     assert len(read_rows(part)) == 5
 
 
+SLOW_METHOD = """
+import time
+from callibench.methods_builtin.skeleton import SkeletonMethod
+
+class SlowSkeleton(SkeletonMethod):
+    name = "slow-skeleton"
+
+    def predict(self, image, canvas, *, sample_id):
+        time.sleep(0.3)
+        return super().predict(image, canvas, sample_id=sample_id)
+"""
+
+
+def _slow_method_env(tmp_path):
+    """A distribution on PYTHONPATH whose entry point registers ``slow-skeleton`` (0.3 s a sample)."""
+    site = tmp_path / "site"
+    (site / "slowmethod").mkdir(parents=True)
+    (site / "slowmethod" / "__init__.py").write_text(SLOW_METHOD)
+    info = site / "slowmethod-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: slowmethod\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[callibench.methods]\nslow-skeleton = slowmethod:SlowSkeleton\n")
+    return dict(os.environ, PYTHONPATH=f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+
+
 def test_sigkill_halfway_then_rerun_gives_the_uninterrupted_rows(root, tmp_path):
-    out = tmp_path / "k.jsonl"
-    code = textwrap.dedent(f'''
-        import os, signal
-        from callibench.evaluate import evaluate, load_split
-        from callibench.methods import get_method
-        from callibench.protocols import ProtocolM
-        m = get_method("skeleton")
-        inner, n = m.predict, [0]
-        def predict(image, canvas, *, sample_id):
-            n[0] += 1
-            if n[0] == 3:
-                os.kill(os.getpid(), signal.SIGKILL)
-            return inner(image, canvas, sample_id=sample_id)
-        m.predict = predict
-        evaluate(m, load_split("collected", {str(root)!r}), ProtocolM(), {str(out)!r}, progress=False)
-    ''')
-    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True)
-    assert r.returncode == -signal.SIGKILL
-    assert len(read_rows(out)) == 2
-    rows = evaluate(get_method("skeleton"), load_split("collected", root), ProtocolM(), out, progress=False)
-    ref = evaluate(get_method("skeleton"), load_split("collected", root), ProtocolM(), tmp_path / "ref.jsonl", progress=False)
-    key = lambda rs: sorted(({k: v for k, v in r.items() if k not in ("timings", "prediction")} for r in rs), key=lambda r: r["sample_id"])
-    assert key(rows) == key(ref)
+    env = _slow_method_env(tmp_path)
+    cmd = lambda out: [sys.executable, "-m", "callibench.cli", "evaluate", "--method", "slow-skeleton", "--split",
+                       "collected", "--protocol", "m", "--data", str(root), "--out", str(out), "--quiet"]
+    killed = tmp_path / "killed"
+    f = killed / "slow-skeleton__callibench-demo__collected__m.jsonl"
+    proc = subprocess.Popen(cmd(killed), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if f.exists() and f.read_bytes().count(b"\n") >= 1:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    n_before = len(read_rows(f))
+    assert 1 <= n_before < 5  # killed halfway
+    subprocess.run(cmd(killed), cwd=REPO, env=env, check=True, capture_output=True)
+    subprocess.run(cmd(tmp_path / "whole"), cwd=REPO, env=env, check=True, capture_output=True)
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k != "timings"} for r in rs), key=lambda r: r["sample_id"])
+    rows, ref = read_rows(f), read_rows(tmp_path / "whole" / f.name)
+    assert len(rows) == 5 and strip(rows) == strip(ref)
+    assert check_results([f])[0] == []
 
 
 class _Bad(Method):
+    """Fails in a different way on each sample of the demo's collected split (5 samples)."""
+
     name, version, output = "bad", "1", "centerline"
 
+    def __init__(self):
+        self.k = -1
+
     def predict(self, image, canvas, *, sample_id):
-        k = int(sample_id[-1], 16) % 3
-        if k == 0:
+        self.k += 1
+        line = np.array([[10.0, 40.0], [70.0, 40.0]])
+        if self.k == 0:
             raise RuntimeError("boom")
-        if k == 1:
+        if self.k == 1:
             return Centerline([], [])
-        return "not a prediction"
+        if self.k == 2:
+            return "not a prediction"
+        if self.k == 3:
+            return Centerline([line], [np.array([2.0, np.nan])])
+        return Trajectory([0.0, 1.0], np.zeros((2, 3)), np.tile([0, 0, 0, 1.0], (2, 1)))  # wrong kind
 
 
-def test_failures_are_recorded_and_the_run_goes_on(root, tmp_path):
+class _Bad6(Method):
+    name, version, output = "bad6", "1", "6dof"
+
+    def __init__(self):
+        self.k = -1
+
+    def predict(self, image, canvas, *, sample_id):
+        self.k += 1
+        q = np.tile([0, 0, 0, 1.0], (3, 1))
+        if self.k == 0:
+            return Trajectory([0.0], np.zeros((1, 3)), q[:1])  # empty: one frame
+        if self.k == 1:
+            return Trajectory([0.0, 1.0, 2.0], np.array([[0, 0, 0], [np.nan, 0, 0], [1, 0, 0.0]]), q)
+        raise ValueError("model weights missing")
+
+
+def test_failures_are_recorded_the_run_goes_on_and_the_leaderboard_counts_them(root, tmp_path):
+    from callibench.leaderboard import render_tables, summarize
+
     rows = evaluate(_Bad(), load_split("collected", root), ProtocolM(), tmp_path / "b.jsonl", progress=False)
     assert len(rows) == 5 and all(r["failure"]["stage"] == "predict" for r in rows)
-    reasons = " ".join(r["failure"]["error"] for r in rows)
-    assert "boom" in reasons or "empty centerline" in reasons
-    assert all(all(v is None for v in r["metrics"].values()) for r in rows)
+    reasons = [r["failure"]["error"] for r in rows]
+    for want, got in zip(["boom", "empty centerline", "returned str", "non-finite", "returned Trajectory"], reasons):
+        assert want in got, (want, got)
+    assert all(all(v is None for v in r["metrics"].values()) and r["prediction"] is None for r in rows)
+    rows6 = evaluate(_Bad6(), load_split("collected", root), ProtocolS(brush=TINY), tmp_path / "b6.jsonl",
+                     limit=3, progress=False)
+    for want, r in zip(["empty trajectory", "non-finite", "model weights missing"], rows6):
+        assert r["failure"] and want in r["failure"]["error"], r["failure"]
+    summ = {g.method: g for g in summarize(rows + rows6, n_boot=100)}
+    assert (summ["bad"].n, summ["bad"].n_failed, summ["bad6"].n, summ["bad6"].n_expected) == (5, 5, 3, 5)
+    md = render_tables(list(summ.values()), "md")
+    assert "| bad/m | 5 (5) |" in md and "| bad6/s | 3 of 5 (3) |" in md  # counted, never dropped
+    assert check_results([tmp_path / "b.jsonl"])[0] == []  # failures are valid rows
+
+
+def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
+    src = load_split("collected", root)
+    (r,) = evaluate(get_method("skeleton"), src, ProtocolS(), tmp_path / "v.jsonl", limit=1, seed=3,
+                    progress=False)
+    assert r["seed"] == 3 and r["failure"] is None and r["calibration"] == "sim" and len(r["calibration_hash"]) == 16
+    assert r["split_n"] == 5 and r["limit"] == 1 and r["shard"] == [0, 1] and r["protocol_settings"]["version"] == "2"
+    for k in ("callibench_version", "method_version", "protocol_hash", "metric_suite_hash", "brush_hash", "dataset_hash"):
+        assert isinstance(r[k], str) and r[k], k
+    assert r["encoder_version"] is None  # the metric registry has no Enc yet
+    assert r["metrics"]["rmse"] is not None and r["metrics"]["orientation_mae"] is None
+    _, rend, inp = __import__("callibench.evaluate", fromlist=["x"]).load_saved_prediction(tmp_path / r["prediction"])
+    assert rend.shape == inp.shape == (256, 256) and np.abs(inp - src.load(r["sample_id"]).image).max() <= 0.5 / 255 + 1e-6
+    proto = ProtocolS(calibration="callirewrite")
+    assert result_filename("skeleton", "d", "collected", proto, "callirewrite", (1, 4)) == \
+        "skeleton__d__collected__s__callirewrite__shard-1-of-4.jsonl"
+
+
+def test_default_data_root_builds_the_small_synth_configuration_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("CALLIBENCH_DATA", str(tmp_path / "data"))
+    calls = []
+
+    def fake_build(root, n, seed):  # stands in for CalliTraj-synth's build_dataset (minutes)
+        calls.append((n, seed))
+        write_demo_root(root)
+
+    a = synth_data_root(24, 0, builder=fake_build)
+    b = synth_data_root(24, 0, builder=fake_build)
+    assert a == b and calls == [(24, 0)] and a.parent == tmp_path / "data" and a.name.startswith("callitraj-synth-n24-seed0")
+    assert (a / "splits.json").exists() and not list(a.parent.glob("*.partial"))
+    assert load_split("collected", a).synthetic
 
 
 def test_shards_partition_the_split_and_predictions_rescore(root, tmp_path):
@@ -186,3 +283,10 @@ def test_unknown_split_and_cli(root, tmp_path, capsys):
     assert "protocol s only" in capsys.readouterr().err
     assert main(["evaluate", "--method", "skeletn", "--split", "collected", "--data", str(root)]) == 2
     assert "did you mean 'skeleton'" in capsys.readouterr().err
+    assert main(["evaluate", "--method", "skeleton", "--split", "collected", "--protocol", "x", "--data", str(root)]) == 2
+    assert "unknown protocol 'x'" in capsys.readouterr().err
+    assert main(["evaluate", "--method", "skeleton", "--split", "collected", "--calibration", "callirewrit",
+                 "--data", str(root)]) == 2
+    assert "did you mean 'callirewrite'" in capsys.readouterr().err
+    assert main(["evaluate", "--method", "skeleton", "--split", "colected", "--data", str(root)]) == 2
+    assert "unknown split 'colected'" in capsys.readouterr().err

@@ -1,6 +1,5 @@
 """Protocols /m and /s: centerline drawing, centerline -> trajectory, resampling, calibration."""
 
-import json
 import warnings
 
 import numpy as np
@@ -10,9 +9,9 @@ from callibench.canvas import Canvas
 from callibench.protocols import (
     ProtocolM,
     ProtocolS,
-    WidthDepthCalibration,
+    CALIBRATIONS,
     brush_hash,
-    calibration_path,
+    calibration_hash,
     centerline_to_trajectory,
     get_protocol,
     load_calibration,
@@ -21,11 +20,12 @@ from callibench.protocols import (
     resample_for_simulation,
 )
 from callibench.sim import BrushParams
+from callibench.sim.calibration import WidthDepthMap, width_map
 from callibench.trajectory import Centerline, Trajectory
 
 CANVAS = Canvas(80.0, 256)
 TINY = BrushParams(n_bristles=48, n_particles=10, n_kinematic=2)
-CAL = WidthDepthCalibration("sim", (1.0, 2.0, 4.0), (1.0, 2.0, 4.0), brush_hash(TINY))
+CAL = WidthDepthMap("sim", (0.0, 1.0, 2.0, 4.0), (0.0, -1.0, -2.0, -4.0))  # width w -> z = -w
 
 
 @pytest.mark.parametrize("w", [1.0, 2.5, 4.0, 7.3])
@@ -55,10 +55,10 @@ def test_m_refuses_a_trajectory_and_protocol_names():
     with pytest.raises(ValueError, match="did you mean 's'"):
         get_protocol("ss")
     with pytest.raises(ValueError, match="unknown calibration"):
-        get_protocol("s", calibration="calirewrite")
+        get_protocol("s", calibration="robotic")
     with pytest.raises(ValueError, match="/s only"):
         get_protocol("m", calibration="sim")
-    assert get_protocol("/s").to_dict()["version"] == "1"
+    assert get_protocol("/s").to_dict()["version"] == "2"
 
 
 def test_centerline_becomes_a_vertical_brush_trajectory():
@@ -80,21 +80,20 @@ def test_centerline_becomes_a_vertical_brush_trajectory():
     assert air.sum() > 10
 
 
-def test_calibration_table_inverts_monotonically():
-    cal = WidthDepthCalibration("sim", (1.0, 2.0, 3.0, 4.0), (1.0, 2.5, 2.4, 5.0), "x")
-    d = cal.depth_for_width(np.array([0.0, 0.5, 1.0, 2.5, 5.0, 9.0]))
-    assert d[0] == 0.0 and d[2] == pytest.approx(1.0) and d[3] == pytest.approx(2.0) and d[-1] == pytest.approx(4.0)
-    assert np.all(np.diff(d) >= 0)
-
-
-def test_stored_calibration_matches_default_brush():
-    stored = json.loads(calibration_path("sim").read_text())
-    assert stored["brush_hash"] == brush_hash(BrushParams())
+def test_calibrations_delegate_to_the_simulator_maps():
+    assert CALIBRATIONS == ("sim", "callirewrite")
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        cal = load_calibration("sim", BrushParams())
-    assert np.all(np.diff(cal.depths_mm) > 0) and len(cal.widths_mm) == len(cal.depths_mm)
-    assert cal.widths_mm[-1] > cal.widths_mm[0]
+        warnings.simplefilter("error")  # the default brush uses the stored table: no fit, no warning
+        for name in CALIBRATIONS:
+            cal = load_calibration(name, BrushParams())
+            assert cal.to_dict() == width_map(name).to_dict()
+            z = cal(np.array([0.0, 1.0, 2.0, 4.0, 8.0]))
+            assert z[0] == 0.0 and np.all(np.diff(z) < 0)  # wider strokes press deeper
+    assert calibration_hash(load_calibration("sim")) != calibration_hash(load_calibration("callirewrite"))
+    p = get_protocol("s", calibration="callirewrite")
+    assert p.to_dict()["calibration"] == "callirewrite" and p.settings_hash() != get_protocol("s").settings_hash()
+    with pytest.raises(ValueError, match="did you mean 'callirewrite'"):
+        load_calibration("calirewrite")
 
 
 def test_resample_for_simulation_rate_and_substeps():
