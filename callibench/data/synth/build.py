@@ -25,7 +25,7 @@ from ..mcap_io import Sample, SampleMeta, read_meta, write_sample
 from .calib import Calibration, calibrate
 from .styles import CALLIGRAPHERS, CalligrapherStyle, Habits, calligrapher, draw_habits
 from .world import SUPERSAMPLE, WORLD_BRISTLES, WORLD_PARTICLES, draw_scan_params, render_scan, world_brush
-from .writer import MAX_DEPTH_MM, PHASE_DRAW, CharacterPlan, StrokeGeometry, centerline_strokes, plan_character
+from .writer import MAX_DEPTH_MM, PHASE_AIR, PHASE_DRAW, CharacterPlan, StrokeGeometry, centerline_strokes, plan_character
 
 __all__ = [
     "GENERATOR_NAME",
@@ -39,6 +39,8 @@ __all__ = [
     "stroke_count",
     "distance_to_polyline",
     "write_character",
+    "WorldSim",
+    "simulate_windows",
     "measure_widths",
     "synth_sample",
     "build_dataset",
@@ -228,7 +230,7 @@ def write_character(
     """Plan a character, correct depths and tip placement with ``passes`` simulate-and-compare
     passes on ``brush``, and simulate the final plan (ink on ``canvas`` when ``ink``).
 
-    Returns (plan, final SimResult, stats) with stats: "width_mae_mm", "width_rel_err" (mean
+    Returns (plan, final WorldSim, stats) with stats: "width_mae_mm", "width_rel_err" (mean
     |w_sim - w_target| / w_target over drawing frames in contact), "tip_median_mm" (mean
     distance of the tip from its stroke's median over drawing frames), "passes_width_mae_mm"
     (the width error after each simulation).
@@ -241,7 +243,7 @@ def write_character(
         plan = plan_character(strokes, habits, calib, depths, tip_corrections=corr, stroke_tilt=stroke_tilt,
                               stroke_azimuth=stroke_azimuth, rate_hz=rate_hz)
         last = p == passes
-        res = simulate(plan.trajectory, brush, canvas, seed=brush_seed, ink=ink and last)
+        res = simulate_windows(plan, brush, canvas, brush_seed, ink and last)
         w_sim, resid, per = measure_widths(plan, res.contours, res.in_contact, strokes)
         err = np.abs(per["width"] - per["target"])
         history.append(float(err.mean()) if len(err) else math.nan)
@@ -271,6 +273,46 @@ def write_character(
         "draw_frames": int(draw.sum()),
     }
     return plan, res, stats
+
+
+@dataclass
+class WorldSim:
+    """What the builder needs from simulating one character: (T, 128, 2) footprint contours
+    (NaN off contact), (T,) contact flags and the deposited ink (H, W) on the canvas."""
+
+    contours: np.ndarray
+    in_contact: np.ndarray
+    ink: np.ndarray
+
+
+SEGMENT_MARGIN_FRAMES = 6  # airborne frames simulated before and after each pen-down window
+
+
+def simulate_windows(plan: CharacterPlan, brush: BrushParams, canvas: Canvas, seed: int, ink: bool) -> WorldSim:
+    """Simulate only the pen-down windows of a plan (press-in to lift, plus a few airborne
+    frames either side), each from a brush at rest, and merge them.
+
+    Airborne frames are about 40 % of a character and deposit nothing; between windows the
+    brush travels 10-25 mm through the air, over which the simulator's bristles return to
+    rest within a few frames (projection gains 0.55-0.95 per frame), so starting each window
+    at rest changes little and saves that share of the particle updates. Ink merges by
+    saturating coverage, 1 - prod(1 - ink_w), as eq. (5) does within one run.
+    """
+    tr = plan.trajectory
+    T = len(tr)
+    active = plan.phase != PHASE_AIR
+    edges = np.flatnonzero(np.diff(np.r_[0, active.astype(np.int8), 0]))
+    contours = np.full((T, 128, 2), np.nan)
+    contact = np.zeros(T, dtype=bool)
+    paper = np.ones(canvas.shape, dtype=np.float32)
+    for a, b in zip(edges[::2], edges[1::2]):
+        lo, hi = max(a - SEGMENT_MARGIN_FRAMES, 0), min(b + SEGMENT_MARGIN_FRAMES, T)
+        r = simulate(tr.slice(lo, hi), brush, canvas, seed=seed, ink=ink)
+        contours[lo:hi] = r.contours
+        contact[lo:hi] |= r.in_contact
+        if ink:
+            paper *= np.float32(1.0) - r.ink
+    return WorldSim(contours=contours, in_contact=contact, ink=(np.float32(1.0) - paper).astype(np.float32))
 
 
 def _stroke_jitter(style: CalligrapherStyle, habits: Habits, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -188,7 +188,7 @@ def _regular(name: str, *, tilt: float, az: float, follow: float, twist: float, 
         exit_boost=Dist(1.5, 0.15, 1.0, 2.5),
         exit_flick_mm=Dist(flick, 0.3, 0.0, 3.0),
         lift_s=Dist(0.12, 0.02, 0.06, 0.25),
-        air_height_mm=Dist(air, 2.0, 10.0, 25.0),
+        air_height_mm=Dist(air, 2.0, 10.2, 24.8),  # inside [10, 25] mm even between clock ticks
         air_speed_mm_s=Dist(120.0, 15.0, 60.0, 250.0),
         join_mm=Dist(0.0, 0.0, 0.0, 0.0),
         link_depth_mm=Dist(0.0, 0.0, 0.0, 0.0),
