@@ -10,12 +10,18 @@ CB=${CB:-callibench}
 PY=${PY:-python}
 if [[ "${1:-}" == "--rerun" ]]; then
   DATA=$($PY -c "from callibench.evaluate import demo_data_root; print(demo_data_root())")
-  rm -rf leaderboard/results leaderboard/figures
+  # Only the runs made here: rows written by others (Table I forward rows, Table IV robot rows) stay.
+  for run in skeleton__callibench-demo__collected__m skeleton__callibench-demo__collected__s__sim \
+             skeleton__callibench-demo__collected__s__callirewrite oracle__callibench-demo__collected__s; do
+    rm -rf "leaderboard/results/$run.jsonl" "leaderboard/results/$run.predictions"
+  done
   $CB evaluate --method skeleton --split collected --protocol m --data "$DATA" --out leaderboard/results --quiet
   $CB evaluate --method skeleton --split collected --protocol s --data "$DATA" --out leaderboard/results --quiet
   $CB evaluate --method skeleton --split collected --protocol s --calibration callirewrite --data "$DATA" --out leaderboard/results --quiet
   $CB evaluate --method oracle   --split collected --protocol s --data "$DATA" --out leaderboard/results --quiet
-  $CB check-results leaderboard/results
+  R=leaderboard/results
+  $CB check-results $R/skeleton__callibench-demo__collected__m.jsonl $R/skeleton__callibench-demo__collected__s__sim.jsonl \
+    $R/skeleton__callibench-demo__collected__s__callirewrite.jsonl $R/oracle__callibench-demo__collected__s.jsonl
 fi
 $CB leaderboard --results leaderboard/results --write leaderboard --plot leaderboard/iou.png --metric iou \
   --figures leaderboard/figures
