@@ -5,7 +5,6 @@ characters are hand-made Centerlines unless the stroke data is installed."""
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 from types import SimpleNamespace
 
@@ -149,9 +148,11 @@ def test_width_tracks_target():
     strokes = centerline_strokes(CHAR, h)
     cal = calibrate(SMALL, math.radians(style.tilt_deg.mean))
     _, _, stats = write_character(strokes, h, SMALL, cal, passes=1, ink=False)
-    # Measured on the world brush over font characters: 4-7 % mean relative error after one
-    # pass; the small test brush is coarser (fewer bristles), so allow 12 %.
-    assert stats["width_rel_err"] < 0.12, stats
+    # Measured (this brush, this character, 4 writers): 2.4-4.9 % mean relative footprint
+    # width error before correction, 1.5-3.2 % after one pass, 0.7-1.8 % after two; on font
+    # characters with the world brush, 5.4 % after one pass (24 characters). 6 % leaves
+    # about 2x margin over this case's worst measured value.
+    assert stats["width_rel_err"] < 0.06, stats
     assert stats["passes_width_mae_mm"][-1] <= stats["passes_width_mae_mm"][0] + 1e-9
 
 

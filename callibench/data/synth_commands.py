@@ -26,6 +26,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--passes", type=int, default=1, help="simulate-and-compare correction passes per character (default 1)")
     p.add_argument("--data", type=Path, default=None, help="data directory with the stroke data (default: the callibench data dir)")
+    p.add_argument("--keep-test-chars", action="store_true",
+                   help="do not exclude the script test sets' characters (by default they are excluded, and the sets must be built)")
     p.add_argument("--stats", type=Path, default=None, help="also write per-sample stats of this run as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
@@ -40,7 +42,8 @@ def _synth(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     cfg = SynthConfig(seed=args.seed, rate_hz=args.rate, passes=args.passes)
     t0 = time.perf_counter()
-    out = build_dataset(args.out, args.n, cfg, workers=args.workers, data=args.data, progress=not args.no_progress)
+    out = build_dataset(args.out, args.n, cfg, workers=args.workers, data=args.data, progress=not args.no_progress,
+                        exclude_test=not args.keep_test_chars)
     dt = time.perf_counter() - t0
     n_new = len(out["written"])
     per = f", {dt / n_new:.1f} s per character" if n_new else ""

@@ -99,14 +99,23 @@ class SampleSpec:
         return Path(root) / "logs" / self.calligrapher / f"{self.sample_id}.mcap"
 
 
-def candidate_characters(data: str | os.PathLike[str] | None = None) -> list[str]:
-    """Characters CalliTraj-synth draws from: the stroke data's GB2312 level-1 characters
-    minus every character of the built script test sets (so synthetic training data never
-    contains a test character), sorted by code point."""
+def candidate_characters(data: str | os.PathLike[str] | None = None, *, exclude_test: bool = True) -> list[str]:
+    """Characters CalliTraj-synth draws from: the stroke data's GB2312 level-1 characters,
+    sorted by code point, minus (``exclude_test``) every character of the built script test
+    sets, so that synthetic training data never contains a test character.
+
+    Raises FileNotFoundError when ``exclude_test`` is set and no test set is built: the
+    pool, and so the dataset, would silently change once the sets appear.
+    """
     from ..fontdata import test_characters
     from ..fontdata.sets import candidate_chars
 
-    held_out = test_characters(data)
+    held_out = test_characters(data) if exclude_test else set()
+    if exclude_test and not held_out:
+        raise FileNotFoundError(
+            "no script test sets are built, so CalliTraj-synth cannot keep their characters out; "
+            "run `callibench data prepare` (it builds them), or pass --keep-test-chars"
+        )
     return [c for c in candidate_chars(data) if c not in held_out]
 
 
@@ -235,7 +244,7 @@ def write_character(
     distance of the tip from its stroke's median over drawing frames), "passes_width_mae_mm"
     (the width error after each simulation).
     """
-    depths = [calib.depth_for_width(st.width) for st in strokes]
+    depths = [np.round(calib.depth_for_width(st.width), 6) for st in strokes]
     corr = [np.zeros((len(st.s), 2)) for st in strokes]
     history = []
     res = plan = None
@@ -253,8 +262,9 @@ def write_character(
             if not np.all(np.isfinite(w_sim[k])):
                 continue
             step = gain * (st.width - w_sim[k]) / calib.slope(depths[k])
-            depths[k] = np.clip(depths[k] + step, 0.15, MAX_DEPTH_MM)
-            corr[k] = np.clip(corr[k] + gain * resid[k], -3.0, 3.0)
+            # Rounded to 1 nm so that last-bit differences between processes cannot carry over.
+            depths[k] = np.round(np.clip(depths[k] + step, 0.15, MAX_DEPTH_MM), 6)
+            corr[k] = np.round(np.clip(corr[k] + gain * resid[k], -3.0, 3.0), 6)
     assert plan is not None and res is not None
     draw = plan.stroke >= 0
     dev = []
@@ -391,6 +401,28 @@ def _iou(scan: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
     return float(np.count_nonzero(a & b) / u) if u else 1.0
 
 
+MANIFEST_NAME = "synth.json"
+
+
+def _check_manifest(root: Path, manifest: dict[str, Any]) -> None:
+    """Write root/synth.json, or check that an existing one describes the same build."""
+    import json
+
+    from ...atomic import atomic_write_text
+
+    path = root / MANIFEST_NAME
+    if path.is_file():
+        old = json.loads(path.read_text("utf-8"))
+        diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
+        if diff:
+            raise ValueError(
+                f"{path}: this root was built with a different CalliTraj-synth configuration "
+                f"(differs in {diff}); use a new --out, or the same settings to resume"
+            )
+        return
+    atomic_write_text(path, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+
+
 def _is_done(path: Path) -> bool:
     """A log counts as written when it exists and its metadata reads as CalliTraj-synth
     (writes are atomic, so a file under the final name is complete)."""
@@ -419,19 +451,38 @@ def build_dataset(
     data: str | os.PathLike[str] | None = None,
     progress: bool = True,
     specs: Iterable[SampleSpec] | None = None,
+    exclude_test: bool = True,
 ) -> dict[str, Any]:
     """Write the first ``n`` CalliTraj-synth samples under ``root/logs`` (skipping those
     already written), then index.csv and splits.json (seeded by ``cfg.seed``).
+
+    ``root/synth.json`` records the configuration and the character pool (size and crc32);
+    resuming into a root made with another configuration or pool raises ValueError rather
+    than mixing two datasets. ``exclude_test`` keeps the script test sets' characters out
+    (see :func:`candidate_characters`).
 
     Returns {"written": ids written now, "skipped": count, "stats": {id: stats}}.
     """
     from ..dataset import write_dataset_tables
 
     root = Path(root)
+    manifest: dict[str, Any] = {
+        "dataset": DATASET_LABEL,
+        "generator": GENERATOR,
+        "seed": cfg.seed,
+        "rate_hz": cfg.rate_hz,
+        "passes": cfg.passes,
+        "gain": cfg.gain,
+        "world_brush": [cfg.world_bristles, cfg.world_particles],
+        "max_strokes": cfg.max_strokes,
+        "canvas": cfg.canvas.to_dict(),
+    }
     if specs is None:
-        specs = plan_dataset(n, cfg.seed, candidate_characters(data), max_strokes=cfg.max_strokes,
-                             strokes_of=lambda c: stroke_count(c, data))
+        pool = candidate_characters(data, exclude_test=exclude_test)
+        manifest["pool"] = {"n": len(pool), "crc32": f"{zlib.crc32(''.join(pool).encode()):08x}", "exclude_test": exclude_test}
+        specs = plan_dataset(n, cfg.seed, pool, max_strokes=cfg.max_strokes, strokes_of=lambda c: stroke_count(c, data))
     specs = list(specs)
+    _check_manifest(root, manifest)
     todo = [s for s in specs if not _is_done(s.path(root))]
     stats: dict[str, Any] = {}
     bar = None

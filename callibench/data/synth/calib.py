@@ -123,11 +123,12 @@ def calibrate(params: BrushParams, tilt: float, seed: int = 0, rate_hz: float = 
         drag.append(float(-off[0]))
     w = np.maximum.accumulate(np.asarray(widths))
     # Strictly increasing for interpolation in depth_for_width.
-    w = w + 1e-6 * np.arange(len(w))
+    w = w + 1e-5 * np.arange(len(w))
+    # Rounded to 1 nm: the same brush must calibrate to the same bits in every process.
     return Calibration(
         depths_mm=np.asarray(CALIBRATION_DEPTHS_MM, float),
-        width_mm=w,
-        tilt_offset_mm=np.asarray(lean),
-        drag_offset_mm=np.asarray(drag),
+        width_mm=np.round(w, 6),
+        tilt_offset_mm=np.round(np.asarray(lean), 6),
+        drag_offset_mm=np.round(np.asarray(drag), 6),
         tilt=tilt,
     )

@@ -25,6 +25,7 @@ motion-capture clock (``rate_hz``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -271,7 +272,7 @@ def plan_character(
         return float(tl[i]), float(az[i]), float(rl[i])
 
     def add_transition(p0: np.ndarray, p1: np.ndarray, o0: tuple, o1: tuple, duration: float, phase: int,
-                       z_of: "callable", bulge: float) -> None:
+                       z_of: Callable[[np.ndarray], np.ndarray], bulge: float) -> None:
         n = n_of(duration)
         u = np.arange(1, n + 1) / n
         m = _minjerk(u)
@@ -289,7 +290,7 @@ def plan_character(
             heading=np.arctan2(chord[1], chord[0]) if np.linalg.norm(chord) > 1e-9 else 0.0,
         )
 
-    def arc_z(z0: float, z1: float, peak: float, u_peak: float = 0.45) -> "callable":
+    def arc_z(z0: float, z1: float, peak: float, u_peak: float = 0.45) -> Callable[[np.ndarray], np.ndarray]:
         def f(m: np.ndarray) -> np.ndarray:
             up = z0 + (peak - z0) * _ease(m / u_peak)
             down = peak - (peak - z1) * _ease((m - u_peak) / (1.0 - u_peak))
@@ -385,6 +386,10 @@ def _resample(a: dict[str, np.ndarray], strokes: list[StrokeGeometry], segments:
     n = int(np.floor(t[-1] * rate_hz + 1e-9)) + 1
     grid = np.arange(n) / rate_hz
     lin = {k: np.interp(grid, t, a[k]) for k in ("x", "y", "z", "tilt", "az", "roll", "heading")}
+    # Round to 1 nm and 1 nrad: float64 reductions differ in the last bits between processes
+    # (SIMD paths depend on memory alignment), and the same seed must give the same bytes.
+    for k, dec in (("x", 6), ("y", 6), ("z", 6), ("tilt", 9), ("az", 9), ("roll", 9)):
+        lin[k] = np.round(lin[k], dec)
     # Discrete labels from the next node at or after each frame (the piece the frame is in).
     j = np.clip(np.searchsorted(t, grid, side="left"), 0, len(t) - 1)
     stroke = a["stroke"][j].astype(int)
