@@ -148,6 +148,8 @@ def plan_dataset(
         raise ValueError(f"n must be >= 0, got {n}")
     if not chars:
         raise ValueError("no candidate characters; run `callibench data prepare` first")
+    if len(writers) < 2:
+        raise ValueError(f"plan_dataset needs at least 2 calligraphers (each character is written by two), got {len(writers)}")
     order = np.random.default_rng([seed, 0xC4A2]).permutation(len(chars))
     picked: list[str] = []
     for i in order:
