@@ -13,12 +13,16 @@ Public API::
     test_characters() -> set of characters to keep out of training pools
     fit_image(image) / fit_scale_offset(...)  the 85%-of-cell fitting rule
     check_glyph(...)                 blank / tofu detector
+    apply_appearance(image, seed)    seeded ink-on-paper appearance treatment (off by default)
+    image_features(image) -> X       the predictor input [I, S, D], float32 (3, H, W)
 """
 
 from __future__ import annotations
 
 import os
 
+from .appearance import DEFAULT_APPEARANCE, AppearanceConfig, AppearanceSample, apply_appearance, sample_appearance
+from .features import D_NORM_FRACTION, image_features
 from .fetch import PINS, FetchError, PackagePin, UnsafeArchiveError, data_dir, ensure_package, prepare_packages
 from .fit import FILL, fit_contours_mm, fit_image, fit_scale_offset, ink_bbox_px
 from .glyphs import FontSource, GlyphStatus, check_glyph, is_blank, looks_like_box, render_glyph, render_notdef
@@ -35,6 +39,8 @@ from .sets import (
 from .strokes import FontCharacter, load_character, median_inside_fraction, stroke_data_chars
 
 __all__ = [
+    "DEFAULT_APPEARANCE", "AppearanceConfig", "AppearanceSample", "apply_appearance", "sample_appearance",
+    "D_NORM_FRACTION", "image_features",
     "PINS", "FetchError", "PackagePin", "UnsafeArchiveError", "data_dir", "ensure_package", "prepare_packages",
     "FILL", "fit_contours_mm", "fit_image", "fit_scale_offset", "ink_bbox_px",
     "FontSource", "GlyphStatus", "check_glyph", "is_blank", "looks_like_box", "render_glyph", "render_notdef",
