@@ -383,7 +383,7 @@ def parse_shard(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "x"
 
 
@@ -393,7 +393,7 @@ def result_filename(method: str, dataset: str, split: str, protocol: Protocol,
     parts = [method, dataset, split, protocol.name] + ([calibration] if calibration else [])
     if shard[1] > 1:
         parts.append(f"shard-{shard[0]}-of-{shard[1]}")
-    return "__".join(_safe(p) for p in parts) + ".jsonl"
+    return "__".join(safe_name(p) for p in parts) + ".jsonl"
 
 
 def read_rows(path: str | os.PathLike, *, repair: bool = False) -> list[dict[str, Any]]:
@@ -514,7 +514,7 @@ class PredictionDirMethod:
 
     def predict(self, image: np.ndarray, canvas: Canvas, *, sample_id: str) -> Trajectory | Centerline:
         """The stored prediction of ``sample_id``."""
-        p = self.folder / f"{_safe(sample_id)}.npz"
+        p = self.folder / f"{safe_name(sample_id)}.npz"
         if not p.exists():
             raise FileNotFoundError(f"{p}: no prediction for sample {sample_id!r}")
         return load_prediction(p)
@@ -536,7 +536,7 @@ def _metric_suite() -> tuple[list[Any], list[Any]]:
     return metrics_of_kind("image"), metrics_of_kind("trajectory")
 
 
-def _score(sample: EvalSample, pred: Any, rendered: np.ndarray | None, output: str, protocol: Protocol,
+def score_prediction(sample: EvalSample, pred: Any, rendered: np.ndarray | None, output: str, protocol: Protocol,
            traj_for_metrics: Trajectory | None) -> tuple[dict[str, float | None], dict[str, str]]:
     image_specs, traj_specs = _metric_suite()
     values: dict[str, float | None] = {s.name: None for s in image_specs + traj_specs}
@@ -619,8 +619,6 @@ def evaluate(
     """
     from tqdm import tqdm
 
-    from .metrics import METRICS
-
     if not protocol.accepts(method.output):
         raise ValueError(f"method {method.name!r} outputs {method.output!r}: it is scored under protocol /s only")
     i, n = shard
@@ -633,13 +631,42 @@ def evaluate(
     uses_ref = bool(getattr(method, "uses_reference", False))
     calibration_name = protocol.calibration if isinstance(protocol, ProtocolS) and method.output == "centerline" else None
     calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
+    base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
+                    seed=seed, shard=(i, n), limit=limit)
+    key = _run_key(base)
+    existing = read_rows(out, repair=True)
+    done = {r["sample_id"] for r in existing if _run_key(r) == key}
+    todo = [s for s in ids if s not in done]
+    if hasattr(method, "setup") and todo:
+        method.setup(device)
+    for sid in tqdm(todo, desc=f"{method.name} /{protocol.name} {source.split}", disable=not progress, unit="sample"):
+        row = dict(base, sample_id=sid)
+        row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
+        append_row(out, row)
+    return [r for r in read_rows(out) if _run_key(r) == key]
+
+
+def row_base(method: Any, source: "SplitSource", protocol: Any, *, calibration_name: str | None, calibration: Any,
+             seed: int, shard: tuple[int, int] = (0, 1), limit: int | None = None,
+             covered_ids: Sequence[str] | None = None) -> dict[str, Any]:
+    """The fields every row of one run shares: identity, versions and hashes.
+
+    ``protocol`` is a /m or /s protocol, or any object with ``name``, ``version``, ``to_dict()``,
+    ``settings_hash()`` and (where a brush renders) ``brush``; the robot replay passes its own.
+    ``covered_ids`` are the ids the run is meant to cover (default: the whole split), recorded as
+    ``split_n`` and ``split_ids_hash`` for the coverage check.
+    """
+    from .metrics import METRICS
+
+    ids = list(source.ids) if covered_ids is None else list(covered_ids)
     metric_versions = {k: s.version for k, s in METRICS.items()}
-    base = {
+    brush = getattr(protocol, "brush", None)
+    return {
         "schema": ROW_SCHEMA,
         "method": method.name,
         "method_version": str(method.version),
         "output_kind": method.output,
-        "is_reference": uses_ref,
+        "is_reference": bool(getattr(method, "uses_reference", False)),
         "dataset": source.dataset,
         "dataset_hash": source.content_hash,
         "synthetic": source.synthetic,
@@ -655,23 +682,12 @@ def evaluate(
         "metric_versions": metric_versions,
         "metric_suite_hash": _json_hash(metric_versions),
         "encoder_version": _encoder_version(),
-        "brush_hash": brush_hash(protocol.brush) if isinstance(protocol, ProtocolS) else None,
-        "shard": [int(i), int(n)],
+        "brush_hash": brush_hash(brush) if brush is not None else None,
+        "shard": [int(shard[0]), int(shard[1])],
         "limit": None if limit is None else int(limit),
-        "split_n": len(source.ids),
-        "split_ids_hash": ids_hash(source.ids),
+        "split_n": len(ids),
+        "split_ids_hash": ids_hash(ids),
     }
-    key = _run_key(base)
-    existing = read_rows(out, repair=True)
-    done = {r["sample_id"] for r in existing if _run_key(r) == key}
-    todo = [s for s in ids if s not in done]
-    if hasattr(method, "setup") and todo:
-        method.setup(device)
-    for sid in tqdm(todo, desc=f"{method.name} /{protocol.name} {source.split}", disable=not progress, unit="sample"):
-        row = dict(base, sample_id=sid)
-        row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
-        append_row(out, row)
-    return [r for r in read_rows(out) if _run_key(r) == key]
 
 
 def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol, calibration: Any,
@@ -687,7 +703,7 @@ def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol
         if sample.image is None:
             raise ValueError("the sample has no ink image to predict from")
     except Exception as e:
-        return _failed(timings, "load", e, sample_meta)
+        return failed_result(timings, "load", e, sample_meta)
     try:
         t0 = time.perf_counter()
         kw = {"reference": sample} if uses_ref else {}
@@ -695,7 +711,7 @@ def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol
         timings["predict_s"] = time.perf_counter() - t0
         check_prediction(pred, method.output)
     except Exception as e:
-        return _failed(timings, "predict", e, sample_meta)
+        return failed_result(timings, "predict", e, sample_meta)
     try:
         t0 = time.perf_counter()
         rendered = render(pred, protocol, sample.canvas, seed=seed, calibration=calibration)
@@ -706,19 +722,19 @@ def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol
         failure = {"stage": "render", "error": f"{type(e).__name__}: {e}"}
     try:
         pred_dir.mkdir(parents=True, exist_ok=True)
-        pf = pred_dir / f"{_safe(sid)}.npz"
+        pf = pred_dir / f"{safe_name(sid)}.npz"
         save_prediction(pf, pred, rendered, sample.image)
         prediction_file = os.path.relpath(pf, base_dir)
     except Exception as e:  # a prediction that cannot be saved is still scored
         failure = failure or {"stage": "save", "error": f"{type(e).__name__}: {e}"}
     t0 = time.perf_counter()
-    metrics, metric_errors = _score(sample, pred, rendered, method.output, protocol, traj_for_metrics)
+    metrics, metric_errors = score_prediction(sample, pred, rendered, method.output, protocol, traj_for_metrics)
     timings["metrics_s"] = time.perf_counter() - t0
     return {"metrics": metrics, "metric_errors": metric_errors, "timings": timings, "failure": failure,
             "prediction": prediction_file, "sample_meta": sample_meta}
 
 
-def _failed(timings: dict[str, Any], stage: str, e: BaseException, sample_meta: dict[str, Any]) -> dict[str, Any]:
+def failed_result(timings: dict[str, Any], stage: str, e: BaseException, sample_meta: dict[str, Any]) -> dict[str, Any]:
     image_specs, traj_specs = _metric_suite()
     return {"metrics": {s.name: None for s in image_specs + traj_specs}, "metric_errors": {}, "timings": timings,
             "failure": {"stage": stage, "error": f"{type(e).__name__}: {e}"}, "prediction": None,

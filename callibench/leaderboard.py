@@ -640,7 +640,7 @@ def plot_figures(rows: Sequence[dict[str, Any]], results_dir: str | Path, out_di
     from matplotlib.collections import LineCollection
 
     from .canvas import DEFAULT_CANVAS
-    from .evaluate import _safe, load_saved_prediction
+    from .evaluate import load_saved_prediction, safe_name
 
     size = DEFAULT_CANVAS.size_mm  # predictions are in paper-frame mm of the default cell
 
@@ -695,7 +695,7 @@ def plot_figures(rows: Sequence[dict[str, Any]], results_dir: str | Path, out_di
                      f"split {sp}: /s renders, path coloured by writing progress", fontsize=8)
         fig.tight_layout()
         out_dir.mkdir(parents=True, exist_ok=True)
-        path = out_dir / f"{_safe(ds)}__{_safe(sp)}.png"
+        path = out_dir / f"{safe_name(ds)}__{safe_name(sp)}.png"
         fig.savefig(path, dpi=110, metadata={"Software": None})
         plt.close(fig)
         written.append(path)

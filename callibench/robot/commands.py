@@ -202,9 +202,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.prediction is not None:
         import numpy as np
 
-        from ..evaluate import _safe, load_prediction
+        from ..evaluate import load_prediction, safe_name
 
-        pf = args.prediction / f"{_safe(sid)}.npz" if args.prediction.is_dir() else args.prediction
+        pf = args.prediction / f"{safe_name(sid)}.npz" if args.prediction.is_dir() else args.prediction
         if not pf.exists():
             raise CliError(f"{pf}: no saved prediction")
         prediction = load_prediction(pf)

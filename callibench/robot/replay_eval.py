@@ -57,23 +57,22 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import __version__
 from ..atomic import atomic_write_text
 from ..evaluate import (
-    ROW_SCHEMA,
     RUN_KEY,
     EvalSample,
     SplitSource,
-    _failed,
-    _safe,
-    _score,
+    failed_result,
+    row_base,
+    safe_name,
+    score_prediction,
     append_row,
     read_rows,
     result_filename,
     save_prediction,
 )
 from ..methods import check_prediction
-from ..protocols import ProtocolS, brush_hash, centerline_to_trajectory, load_calibration, render
+from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, render
 from ..trajectory import Trajectory
 from .execute import ExecParams, ReplayResult, replay
 from .ik import IKParams
@@ -201,7 +200,7 @@ def robot_result_filename(method: str, dataset: str, split: str, protocol: Robot
     pattern, with the arm appended unless it is the built-in one."""
     name = result_filename(method, dataset, split, protocol, calibration)  # type: ignore[arg-type]
     if protocol.robot != "builtin":
-        name = name[: -len(".jsonl")] + "__" + _safe(protocol.robot) + ".jsonl"
+        name = name[: -len(".jsonl")] + "__" + safe_name(protocol.robot) + ".jsonl"
     return name
 
 
@@ -233,61 +232,6 @@ def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotPro
         arm=str(report["arm"]),
     )
     return out
-
-
-def _calibration_hash(cal: Any) -> str:
-    """The calibration's hash as the /s rows record it (protocols' own function where it has one)."""
-    from .. import protocols
-
-    f = getattr(protocols, "calibration_hash", None)
-    return f(cal) if f is not None else _hash(cal.to_dict())
-
-
-def _encoder_version() -> str | None:
-    """Version of the Enc metric's encoder where the metric registry has one, else None."""
-    from ..metrics import METRICS
-
-    spec = METRICS.get("enc")
-    return None if spec is None else str(getattr(spec, "encoder_version", None) or spec.version)
-
-
-def _row_base(method: Any, source: SplitSource, protocol: RobotProtocol, calibration_name: str | None,
-              calibration: Any, seed: int, ids: Sequence[str], limit: int | None) -> dict[str, Any]:
-    """The fields every row of one robot run shares, named and computed as evaluate.py's rows.
-
-    ``split_n`` and ``split_ids_hash`` describe the ids this run covers: the subset (a robot
-    run never covers more), so a coverage check of the run sees it complete.
-    """
-    from ..metrics import METRICS
-
-    metric_versions = {k: s.version for k, s in METRICS.items()}
-    return {
-        "schema": ROW_SCHEMA,
-        "method": method.name,
-        "method_version": str(method.version),
-        "output_kind": method.output,
-        "is_reference": bool(getattr(method, "uses_reference", False)),
-        "dataset": source.dataset,
-        "dataset_hash": source.content_hash,
-        "synthetic": source.synthetic,
-        "split": source.split,
-        "protocol": protocol.name,
-        "protocol_version": protocol.version,
-        "protocol_settings": protocol.to_dict(),
-        "protocol_hash": protocol.settings_hash(),
-        "calibration": calibration_name,
-        "calibration_hash": _calibration_hash(calibration) if calibration is not None else None,
-        "seed": int(seed),
-        "callibench_version": __version__,
-        "metric_versions": metric_versions,
-        "metric_suite_hash": _hash(metric_versions),
-        "encoder_version": _encoder_version(),
-        "brush_hash": brush_hash(protocol.brush),
-        "shard": [0, 1],
-        "limit": None if limit is None else int(limit),
-        "split_n": len(ids),
-        "split_ids_hash": _hash(sorted(ids)),
-    }
 
 
 def _key(row: dict[str, Any]) -> tuple:
@@ -332,8 +276,6 @@ def replay_evaluate(
     """
     from tqdm import tqdm
 
-    from ..metrics import METRICS
-
     protocol = protocol if protocol is not None else RobotProtocol()
     subset_ids, subset_row = subset_info(subset, source)
     ids = subset_ids[:limit] if limit is not None else subset_ids
@@ -343,7 +285,9 @@ def replay_evaluate(
     uses_ref = bool(getattr(method, "uses_reference", False))
     calibration_name = protocol.calibration if method.output == "centerline" else None
     calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
-    base = _row_base(method, source, protocol, calibration_name, calibration, seed, subset_ids, limit)
+    # split_n / split_ids_hash describe the subset: a robot run never covers more, so its coverage check sees it complete.
+    base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
+                    seed=seed, limit=limit, covered_ids=subset_ids)
     key = _key(base)
     existing = [r for r in read_rows(out, repair=True) if _key(r) == key]
     other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
@@ -375,7 +319,7 @@ def _replay_one(method: Any, source: SplitSource, sid: str, protocol: RobotProto
     sample_meta: dict[str, Any] = {}
 
     def failed(stage: str, e: BaseException, report: dict[str, Any] | None = None) -> dict[str, Any]:
-        res = _failed(timings, stage, e, sample_meta)
+        res = failed_result(timings, stage, e, sample_meta)
         res["robot"] = robot_fields(report, scene, protocol, subset)
         return res
 
@@ -417,14 +361,14 @@ def _replay_one(method: Any, source: SplitSource, sid: str, protocol: RobotProto
         failure = {"stage": "render", "error": f"{type(e).__name__}: {e}"}
     try:
         pred_dir.mkdir(parents=True, exist_ok=True)
-        pf = pred_dir / f"{_safe(sid)}.npz"
+        pf = pred_dir / f"{safe_name(sid)}.npz"
         save_prediction(pf, executed, rendered)
-        atomic_write_text(pred_dir / f"{_safe(sid)}.report.json", json.dumps(report, indent=1, sort_keys=True) + "\n")
+        atomic_write_text(pred_dir / f"{safe_name(sid)}.report.json", json.dumps(report, indent=1, sort_keys=True) + "\n")
         prediction_file = os.path.relpath(pf, base_dir)
     except Exception as e:  # an executed trajectory that cannot be saved is still scored
         failure = failure or {"stage": "save", "error": f"{type(e).__name__}: {e}"}
     t0 = time.perf_counter()
-    metrics, metric_errors = _score(sample, executed, rendered, method.output, protocol.render, executed)
+    metrics, metric_errors = score_prediction(sample, executed, rendered, method.output, protocol.render, executed)
     timings["metrics_s"] = time.perf_counter() - t0
     return {"metrics": metrics, "metric_errors": metric_errors, "timings": timings, "failure": failure,
             "prediction": prediction_file, "sample_meta": sample_meta,
