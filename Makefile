@@ -13,8 +13,11 @@ $(BIN)/python:
 setup: $(BIN)/python
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[all,dev]"
 
+# The main job on built-in data: fetch the character data, build the small built-in
+# CalliTraj-synth configuration (cached), evaluate the built-in methods into runs/ and
+# print that run's leaderboard.
 demo: setup
-	$(BIN)/callibench demo --out $(DEMO)
+	CB=$(BIN)/callibench PY=$(BIN)/python bash scripts/quickstart.sh
 
 test: setup
 	$(BIN)/python -m pytest -n 2 -q
@@ -23,4 +26,4 @@ test-fast:
 	$(BIN)/python -m pytest -q -x
 
 clean:
-	rm -rf $(DEMO) build dist *.egg-info
+	rm -rf $(DEMO) runs/quickstart build dist *.egg-info
