@@ -202,7 +202,10 @@ def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
     assert r["split_n"] == 5 and r["limit"] == 1 and r["shard"] == [0, 1] and r["protocol_settings"]["version"] == "2"
     for k in ("callibench_version", "method_version", "protocol_hash", "metric_suite_hash", "brush_hash", "dataset_hash"):
         assert isinstance(r[k], str) and r[k], k
-    assert r["encoder_version"] is None  # the metric registry has no Enc yet
+    from callibench.metrics import METRICS
+
+    enc = METRICS.get("enc")  # the row records the Enc encoder's version exactly when Enc is registered
+    assert (r["encoder_version"] is None) == (enc is None)
     assert r["metrics"]["rmse"] is not None and r["metrics"]["orientation_mae"] is None
     _, rend, inp = __import__("callibench.evaluate", fromlist=["x"]).load_saved_prediction(tmp_path / r["prediction"])
     assert rend.shape == inp.shape == (256, 256) and np.abs(inp - src.load(r["sample_id"]).image).max() <= 0.5 / 255 + 1e-6
