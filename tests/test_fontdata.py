@@ -292,3 +292,15 @@ def test_cli_show_writes_a_figure(data: Path, tmp_path: Path) -> None:
     assert main(["data", "show", "永和", "--script", "Running", "--out", str(out), "--data", str(data)]) == 0
     assert out.stat().st_size > 10_000
     assert main(["data", "show", "\u0041", "--out", str(out), "--data", str(data)]) == 2  # not in stroke data
+
+
+def test_cli_show_split_index(data: Path, tmp_path: Path, capsys) -> None:
+    from callibench.cli import main
+    from callibench.data.fontdata.sets import load_script_set
+
+    out = tmp_path / "idx.png"
+    assert main(["data", "show", "cursive", "1", "--out", str(out), "--data", str(data)]) == 0
+    assert out.stat().st_size > 10_000
+    n = len(load_script_set("Cursive", data))
+    assert main(["data", "show", "cursive", str(n), "--out", str(tmp_path / "x.png"), "--data", str(data)]) == 2
+    assert "out of range" in capsys.readouterr().err and not (tmp_path / "x.png").exists()

@@ -47,13 +47,31 @@ def _show(args: argparse.Namespace) -> int:
     from ..cli import CliError
     from .fontdata.show import show_characters
 
-    chars = [c for arg in args.chars for c in arg]  # "永和" and "永 和" both give two characters
+    script = args.script
+    if len(args.chars) == 2 and args.chars[0].lower() in SET_NAMES and args.chars[1].lstrip("-").isdigit():
+        # `data show SPLIT INDEX`: the INDEX-th character of a script test set, drawn from that set.
+        from .fontdata.sets import load_script_set
+
+        name, i = SET_NAMES[args.chars[0].lower()], int(args.chars[1])
+        try:
+            items = load_script_set(name, args.data)
+        except FileNotFoundError as e:
+            raise CliError(f"{e}; build the sets with `callibench data prepare`") from e
+        if not -len(items) <= i < len(items):
+            raise CliError(f"index {i} is out of range for the {name} set of {len(items)} characters")
+        chars, script = [items[i][1]], name
+    else:
+        chars = [c for arg in args.chars for c in arg]  # "永和" and "永 和" both give two characters
     try:
-        out = show_characters(chars, args.out, script=args.script, data=args.data)
+        out = show_characters(chars, args.out, script=script, data=args.data)
     except KeyError as e:
         raise CliError(str(e).strip("'\"")) from e
     print(out)
     return 0
+
+
+# Script test-set names accepted by `data show SPLIT INDEX` (lower case -> the sets' own names).
+SET_NAMES = {"regular": "Regular", "running": "Running", "cursive": "Cursive", "clerical": "Clerical"}
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
@@ -84,7 +102,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
         description="Draw each CHAR: its ink (from --script's set or font, else the stroke data), the stroke "
         "masks coloured by writing order with numbered starts, and the medians with their local widths.",
     )
-    s.add_argument("chars", nargs="+", metavar="CHAR", help="characters to show")
+    s.add_argument("chars", nargs="+", metavar="CHAR",
+                   help="characters to show, or SPLIT INDEX: a script set (regular, running, cursive, clerical) and "
+                   "the 0-based index of its character")
     s.add_argument("--script", default=None, help="Regular, Running, Cursive or Clerical (default: stroke data ink)")
     s.add_argument("--out", required=True, help="output PNG file")
     s.add_argument("--data", default=None, help="data directory")

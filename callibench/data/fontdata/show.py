@@ -108,8 +108,13 @@ def show_characters(chars: list[str], out: str | os.PathLike[str], *, script: st
     for ax in axes[-1]:
         ax.set_xlabel("x (mm)", fontsize=7)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
+    import io
+
+    from ...atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
     plt.close(fig)
+    out = Path(out)
+    atomic_write_bytes(out, buf.getvalue())
     return out
