@@ -3,8 +3,9 @@
 # CalliTraj-synth configuration (24 synthetic samples, seed 0) and print the leaderboard
 # of that run. Run from the repository root:  bash scripts/quickstart.sh
 #
-# 1. `callibench data prepare --no-sets`: the stroke data the synthetic calligraphers write
-#    from (fetched once, then checksummed; a no-op when present).
+# 1. `callibench data prepare`: the stroke data the synthetic calligraphers write from and the
+#    script test sets, whose characters CalliTraj-synth keeps out of its pool (fetched and
+#    built once, then checksummed; a no-op when present).
 # 2. The built-in data root: built on first use under $CALLIBENCH_DATA (default
 #    ~/.cache/callibench) as callitraj-synth-n24-seed0-v<generator>; about 5 minutes on
 #    2 cores, then cached.
@@ -18,7 +19,7 @@ PY=${PY:-python}
 RUNS=${RUNS:-runs/quickstart}
 mkdir -p runs "$RUNS"
 [[ -f runs/.gitignore ]] || printf '# evaluation runs: never committed\n*\n' > runs/.gitignore
-$CB data prepare --no-sets --quiet
+$CB data prepare --quiet
 DATA=$($PY -c "from callibench.evaluate import default_data_root; print(default_data_root())")
 echo "data: $DATA"
 for split in collected test; do
