@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+from typing import Any
 
 __all__ = ["register", "cmd_train_surrogate"]
 
@@ -34,8 +34,22 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--rate", type=float, default=120.0, help="surrogate frame rate, Hz")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--data-note", default="", help="a note on the data recorded in the checkpoint (e.g. how the root was made)")
     p.add_argument("--eval-split", default="collected", help="split for the ink fidelity report ('' to skip)")
     p.set_defaults(func=cmd_train_surrogate)
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The reproducing command, the dataset root written as ROOT (its path is machine-local;
+    the checkpoint's ``data`` field says what the root holds)."""
+    parts = ["callibench train surrogate"]
+    if args.data is not None:
+        parts.append("--data ROOT")
+    parts += [f"--config {args.config}", f"--out {args.out}", f"--epochs {args.epochs}", f"--batch-size {args.batch_size}",
+              f"--lr {args.lr:g}", f"--augment {args.augment}", f"--rate {args.rate:g}", f"--seed {args.seed}"]
+    if args.eval_split != "collected":
+        parts.append(f"--eval-split '{args.eval_split}'")
+    return " ".join(parts)
 
 
 def cmd_train_surrogate(args: argparse.Namespace) -> int:
@@ -46,7 +60,7 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
 
     from ..data.demo import write_demo_root
     from .fidelity import fidelity_report
-    from .stage1 import TrainSettings, build_teacher_data, save_trained, train_surrogate
+    from .stage1 import TrainSettings, build_teacher_data, data_description, save_trained, train_surrogate
     from .surrogate import CONFIGS
 
     torch.set_num_threads(max(1, args.threads))
@@ -78,7 +92,10 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
     log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
         f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")
     model, rows = train_surrogate(data, config, settings, val=val, log=log)
-    extra = {"data_root": str(root), "command": "callibench train surrogate " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "callibench train surrogate"}
+    desc = data_description(root)
+    if args.data_note:
+        desc["note"] = args.data_note
+    extra: dict[str, Any] = {"data": desc, "command": _command_line(args)}
     if args.eval_split:
         rep = fidelity_report(model, str(root), args.eval_split, seed=args.seed)
         summary = {k: rep[k] for k in ("split", "n", "mean") if k in rep}

@@ -10,9 +10,11 @@ speed). The targets stay the simulator's own output for the trajectory it was gi
 variants only widen the input distribution when the dataset is as small as the demo root.
 
 Cache. The states are stored as one ``.npz`` under ``<root>/cache/surrogate/`` named by a
-key over the data hash (sha256 of the split's sample ids and log bytes), the brush
-parameters, the rate, the augmentation count and the seed; a second run with the same
-inputs loads it instead of simulating.
+key over the data hash (sha256 of the split's sample ids and log bytes), the simulator
+version (:func:`simulator_version`: a hash of the ``callibench.sim`` source files, so any
+change to the simulator's code invalidates old teacher states), the brush parameters, the
+rate, the augmentation count and the seed; a second run with the same inputs loads it
+instead of simulating. The same simulator version is stored in the checkpoint's config.
 """
 
 from __future__ import annotations
@@ -42,9 +44,29 @@ __all__ = [
     "build_teacher_data",
     "train_surrogate",
     "TrainSettings",
+    "simulator_version",
+    "data_description",
 ]
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
+
+
+def simulator_version() -> str:
+    """16-hex-digit sha256 over the ``callibench/sim/*.py`` source files (relative names and bytes,
+    sorted), prefixed by ``callibench.sim.SIM_VERSION`` where the simulator defines one.
+
+    ``callibench.sim`` exposes no version constant of its own, so its source is the version:
+    teacher states cached or distilled under another simulator code never match this key.
+    """
+    import callibench.sim as sim
+
+    folder = Path(sim.__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(folder.glob("*.py")):
+        h.update(p.name.encode() + b"\0")
+        h.update(hashlib.sha256(p.read_bytes()).digest())
+    declared = getattr(sim, "SIM_VERSION", None)
+    return (f"{declared}+" if declared is not None else "") + h.hexdigest()[:16]
 
 
 def data_hash(root: str | Path, split: str) -> str:
@@ -57,6 +79,30 @@ def data_hash(root: str | Path, split: str) -> str:
         h.update(f"{sid}\n".encode())
         h.update(hashlib.sha256((Path(root) / rel).read_bytes()).digest())
     return h.hexdigest()
+
+
+def data_description(root: str | Path) -> dict[str, Any]:
+    """What a dataset root is, without its path: dataset label, generator (name and version),
+    seed and sample counts per split, from ``synth.json`` (CalliTraj-synth roots) and the index.
+
+    Returns a JSON-ready dict, e.g. ``{"dataset": "CalliTraj-synth", "generator":
+    "callibench.synth 1.0", "seed": 0, "n_logs": 180, "splits": {"train": 97, ...}}``.
+    """
+    from ..data.dataset import load_index, load_splits
+
+    root = Path(root)
+    desc: dict[str, Any] = {}
+    manifest = root / "synth.json"
+    if manifest.is_file():
+        m = json.loads(manifest.read_text(encoding="utf-8"))
+        desc.update({k: m[k] for k in ("dataset", "generator", "seed", "rate_hz") if k in m})
+    index = load_index(root)
+    gens = sorted(set(index["generator"].astype(str)))
+    desc.setdefault("dataset", "callibench-demo" if gens and all(g.startswith("callibench.demo") for g in gens) else "CalliTraj")
+    desc.setdefault("generator", ", ".join(gens))
+    desc["n_logs"] = int(len(index))
+    desc["splits"] = {k: len(v) for k, v in sorted(load_splits(root)["splits"].items())}
+    return desc
 
 
 def split_trajectories(root: str | Path, split: str) -> list[tuple[str, Trajectory]]:
@@ -136,8 +182,10 @@ def build_teacher_data(
 
     params = params or BrushParams()
     dh = data_hash(root, split)
+    sim_v = simulator_version()
     key_src = json.dumps(
-        {"v": CACHE_VERSION, "data": dh, "brush": params.to_dict(), "rate": rate_hz, "n_aug": n_aug, "seed": seed},
+        {"v": CACHE_VERSION, "data": dh, "sim": sim_v, "brush": params.to_dict(), "rate": rate_hz, "n_aug": n_aug,
+         "seed": seed},
         sort_keys=True,
     )
     key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
@@ -166,7 +214,8 @@ def build_teacher_data(
     sim_s = time.perf_counter() - t0
     T = max(len(t) for t in trajs)
     meta = {
-        "key": key, "data_hash": dh, "split": split, "brush": params.to_dict(), "rate_hz": rate_hz,
+        "key": key, "data_hash": dh, "simulator_version": sim_v, "split": split, "brush": params.to_dict(),
+        "rate_hz": rate_hz,
         "n_aug": n_aug, "seed": seed, "n_sequences": len(trajs), "simulation_s": sim_s,
     }
     data = TeacherData(
@@ -299,6 +348,7 @@ def save_trained(
     """Save the checkpoint with data hash, brush parameters, teacher meta and training summary."""
     info = {
         "data_hash": data.meta["data_hash"],
+        "simulator_version": data.meta["simulator_version"],
         "brush": data.meta["brush"],
         "teacher": {k: v for k, v in data.meta.items() if k not in ("brush",)},
         "train": {**settings.__dict__, "final": rows[-1] if rows else {}},
