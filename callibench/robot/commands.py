@@ -51,6 +51,14 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--report", type=Path, default=None, help="LOG form: write the report as JSON here")
     p.add_argument("--control-rate", type=float, default=100.0, help="IK / servo set-point rate, Hz (default 100)")
     p.add_argument("--physics-rate", type=float, default=1000.0, help="MuJoCo rate, Hz (default 1000)")
+    p.add_argument("--frames", type=Path, default=None,
+                   help="LOG form: render pictures of the arm writing into this folder (PNG per frame; MuJoCo "
+                   "offscreen through EGL or OSMesa, see docs/robot.md)")
+    p.add_argument("--every", type=int, default=10, help="with --frames: render every K-th control step (default 10)")
+    p.add_argument("--view", default="arm", choices=("arm", "paper"),
+                   help="with --frames: camera on the whole arm or close on the paper (default arm)")
+    p.add_argument("--size", default="640x480", help="with --frames: image size WIDTHxHEIGHT, px (default 640x480)")
+    p.add_argument("--gif", action="store_true", help="with --frames: also write DIR/replay.gif (320 px wide)")
     p.set_defaults(func=cmd_replay)
 
     p = root.add_parser(
@@ -75,7 +83,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.set_defaults(func=cmd_view)
 
 
-def _replay(log: Path, robot: str, control_rate: float = 100.0, physics_rate: float = 1000.0):
+def _replay(log: Path, robot: str | Any, control_rate: float = 100.0, physics_rate: float = 1000.0):
+    """Replay a log's trajectory on ``robot`` (a name or a built Scene) -> (sample, ReplayResult)."""
     from ..data.mcap_io import read_sample
     from .execute import ExecParams, replay
     from .ik import IKParams
@@ -100,11 +109,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
             raise CliError("--method needs --split")
         if args.report is not None:
             raise CliError("--report applies to the LOG.mcap form; with --method the reports go beside the rows")
+        if args.frames is not None:
+            raise CliError("--frames applies to the LOG.mcap form (render one replay)")
         return _cmd_replay_method(args)
     given = [f for f in ("split", "data", "limit") if getattr(args, f) is not None]
     if given:
         raise CliError(f"--{given[0]} applies to the --method form only")
     return _cmd_replay_log(args)
+
+
+def _frame_size(text: str) -> tuple[int, int]:
+    """'640x480' -> (640, 480) px; CliError for anything else."""
+    from ..errors import CliError
+
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise CliError(f"--size must be WIDTHxHEIGHT in pixels (e.g. 640x480), got {text!r}") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise CliError(f"--size {text}: width and height must be 16..4096 px")
+    return w, h
 
 
 def _cmd_replay_method(args: argparse.Namespace) -> int:
@@ -136,7 +160,25 @@ def _cmd_replay_log(args: argparse.Namespace) -> int:
     from ..atomic import atomic_write
     from ..data.mcap_io import Sample, write_sample
 
-    sample, res = _replay(args.log, args.robot, args.control_rate, args.physics_rate)
+    from ..errors import CliError
+    from .scene import build_scene
+
+    size = _frame_size(args.size) if args.frames is not None else None
+    if args.frames is not None:
+        if args.every < 1:
+            raise CliError(f"--every must be >= 1 control step, got {args.every}")
+        from .render import NO_GL_MESSAGE, gl_backend
+
+        if gl_backend() is None:  # before the replay, so a machine without GL fails in a second
+            raise CliError(f"--frames: {NO_GL_MESSAGE}")
+    scene = build_scene(args.robot)
+    sample, res = _replay(args.log, scene, args.control_rate, args.physics_rate)
+    if args.frames is not None and size is not None:
+        from .render import render_replay_frames
+
+        rendered = render_replay_frames(scene, res.q_exec, res.executed, args.frames, every=args.every,
+                                        width=size[0], height=size[1], view=args.view, gif=args.gif)
+        res.report["frames"] = rendered.to_dict()
     if args.out is not None:
         meta = replace(
             sample.meta,
