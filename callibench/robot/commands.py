@@ -78,6 +78,13 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                    help="also simulate the reference (and a 6-DoF prediction / the executed trajectory) through /s "
                    "and draw the contact footprint of every frame")
     p.add_argument("--footprint-every", type=int, default=1, help="draw every N-th footprint frame (default 1)")
+    p.add_argument("--particle-frames", type=int, default=0, metavar="N",
+                   help="also simulate the reference through /s recording its bristle particles, and draw them "
+                   "(Points3D, mm; contact particles red) at N frames spread evenly over its contact frames "
+                   "(memory: about 0.3 MB per simulated frame with the default brush)")
+    p.add_argument("--ink-steps", type=int, default=0, metavar="N",
+                   help="also log the simulated ink as it accumulates, as images at N frames spread evenly over "
+                   "the contact frames (reference, and the executed trajectory / a 6-DoF prediction when drawn)")
     p.add_argument("--executed", type=Path, default=None, help="also draw this log (e.g. the --out of replay)")
     p.add_argument("--robot", default=None, help="also replay on this arm and draw it: " + ROBOT_HELP)
     p.set_defaults(func=cmd_view)
@@ -220,16 +227,26 @@ def _view_sample(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
     return args.log, s.trajectory, s.image, s.canvas
 
 
-def _footprints(name: str, traj: Any, canvas: Any) -> Any:
-    """Simulate ``traj`` through the default /s brush (resampled as /s does) -> Footprints."""
+def _simulate_for_view(name: str, traj: Any, canvas: Any, *, footprints: bool, particle_frames: int,
+                       ink_steps: int) -> dict[str, Any]:
+    """Simulate ``traj`` once through the default /s brush (resampled as /s does) and cut what the
+    recording draws from it: {"footprints": Footprints | None, "particles": ParticleFrames | None,
+    "ink": InkSteps | None}. Particles are recorded only when ``particle_frames`` > 0."""
     from ..protocols import ProtocolS, resample_for_simulation
     from ..sim import simulate
-    from ..viz.rerun_log import Footprints
+    from ..viz.rerun_log import Footprints, ink_steps as cut_ink_steps, particle_frames as cut_particles
 
     proto = ProtocolS()
     sim_traj = resample_for_simulation(traj, proto.rate_hz, proto.max_step_mm)
-    res = simulate(sim_traj, proto.brush, canvas, seed=0, ink=False)
-    return Footprints(name, sim_traj.t, res.contours)
+    res = simulate(sim_traj, proto.brush, canvas, seed=0, ink=False, record_particles=particle_frames > 0)
+    out: dict[str, Any] = {"footprints": Footprints(name, sim_traj.t, res.contours) if footprints else None,
+                           "particles": None, "ink": None}
+    if particle_frames > 0:
+        out["particles"] = cut_particles(name, sim_traj.t, res.particles, res.in_contact, particle_frames,
+                                         proto.brush.contact_eps_mm)
+    if ink_steps > 0:
+        out["ink"] = cut_ink_steps(name, sim_traj.t, res.contours, canvas, ink_steps)
+    return out
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -237,6 +254,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     from ..errors import CliError
     from ..viz.rerun_log import record_trajectory
 
+    for flag in ("particle_frames", "ink_steps", "footprint_every"):
+        if getattr(args, flag) < (1 if flag == "footprint_every" else 0):
+            raise CliError(f"--{flag.replace('_', '-')} must be >= {1 if flag == 'footprint_every' else 0}")
     sid, traj, image, canvas = _view_sample(args)
     if traj is None:
         raise CliError(f"sample {sid!r} has no recorded trajectory to draw (a font or image sample)")
@@ -266,20 +286,30 @@ def cmd_view(args: argparse.Namespace) -> int:
         res = replay(traj, scene)
         executed = executed if executed is not None else res.executed
         arm_t, arm_pts = res.executed.t, scene.skeleton_mm(res.q_exec)
-    footprints = None
-    if args.footprints:
+    sims: list[dict[str, Any]] = []
+    if args.footprints or args.particle_frames or args.ink_steps:
         from ..trajectory import Trajectory
 
-        footprints = [_footprints("target", traj, canvas)]
-        if executed is not None:
-            footprints.append(_footprints("executed", executed, canvas))
-        if isinstance(prediction, Trajectory):
-            footprints.append(_footprints("prediction", prediction, canvas))
+        # The reference carries the particles; the others are simulated for footprints or ink only.
+        todo = [("target", traj, args.particle_frames)]
+        if args.footprints or args.ink_steps:
+            todo += [(n, tr, 0) for n, tr in (("executed", executed), ("prediction", prediction))
+                     if isinstance(tr, Trajectory)]
+        sims = [_simulate_for_view(n, tr, canvas, footprints=args.footprints, particle_frames=k, ink_steps=args.ink_steps)
+                for n, tr, k in todo]
+
+    def cut(key: str) -> list[Any] | None:
+        got = [s[key] for s in sims if s[key] is not None]
+        return got or None
+
+    footprints, particles, ink = cut("footprints"), cut("particles"), cut("ink")
     out = record_trajectory(args.out, traj, executed=executed, image=image, arm_t=arm_t, arm_points_mm=arm_pts,
                             prediction=prediction, prediction_image=pred_image, footprints=footprints,
+                            particles=particles, ink_accumulation=ink,
                             canvas=canvas, footprint_every=args.footprint_every, name="callibench")
     extras = [x for x, on in (("executed", executed is not None), ("arm", arm_pts is not None),
-                              ("prediction", prediction is not None), ("footprints", footprints is not None)) if on]
+                              ("prediction", prediction is not None), ("footprints", footprints is not None),
+                              ("particles", particles is not None), ("ink steps", ink is not None)) if on]
     print(f"{out}: rerun recording of {sid} ({len(traj)} poses{', ' + ', '.join(extras) if extras else ''}); "
           f"open with `rerun {out}`")
     return 0
