@@ -13,7 +13,7 @@ pytest.importorskip("cvxpy")
 
 from PIL import Image  # noqa: E402
 
-from callibench.robot.render import NO_GL_MESSAGE, gl_backend, path_segments  # noqa: E402
+from callibench.robot.render import NO_GL_MESSAGE, gl_backend, path_segments, tip_path_world  # noqa: E402
 
 
 def _need_gl() -> str:
@@ -92,8 +92,9 @@ def test_paper_view_draws_the_executed_path(replayed):
     scene, res = replayed
     d = mujoco.MjData(scene.model)
     scene.set_q(res.q_exec[-1], d)
-    p_w, _ = scene.paper_to_world(res.executed.pos, res.executed.quat)
-    segs, on = path_segments(p_w, res.executed.contact, 100)
+    p_w, contact = tip_path_world(scene, res.executed)
+    assert np.allclose(p_w[contact, 2], 0.3e-3)  # pressing points drawn on the paper, not under it
+    segs, on = path_segments(p_w, contact, 100)
     assert on.any() and not on.all()
     centre, _ = scene.paper_to_world(np.array([40.0, 40.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
     with OffscreenRenderer(scene.model, 200, 150) as r:
@@ -114,7 +115,7 @@ def test_replay_cli_frames(tmp_path, capsys):
     _need_gl()
     log = write_sample(tmp_path / "in.mcap", Sample(stroke(), SampleMeta(sample_id="r0", calligrapher="c", synthetic=True)))
     frames = tmp_path / "frames"
-    assert main(["replay", str(log), "--frames", str(frames), "--every", "30", "--size", "96x64"]) == 0
+    assert main(["replay", str(log), "--frames", str(frames), "--every", "30", "--size", "96x64", "--view", "both"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["frames"]["steps"] == [0, 30] and report["frames"]["size_px"] == [96, 64]
     assert sorted(p.name for p in frames.iterdir()) == ["frame_00000.png", "frame_00030.png"]

@@ -55,8 +55,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
                    help="LOG form: render pictures of the arm writing into this folder (PNG per frame; MuJoCo "
                    "offscreen through EGL or OSMesa, see docs/robot.md)")
     p.add_argument("--every", type=int, default=10, help="with --frames: render every K-th control step (default 10)")
-    p.add_argument("--view", default="arm", choices=("arm", "paper"),
-                   help="with --frames: camera on the whole arm or close on the paper (default arm)")
+    p.add_argument("--view", default="arm", choices=("arm", "paper", "both"),
+                   help="with --frames: camera on the whole arm, close on the paper, or both side by side (default arm)")
     p.add_argument("--size", default="640x480", help="with --frames: image size WIDTHxHEIGHT, px (default 640x480)")
     p.add_argument("--gif", action="store_true", help="with --frames: also write DIR/replay.gif (320 px wide)")
     p.set_defaults(func=cmd_replay)

@@ -18,8 +18,8 @@ context, which is what ``mujoco.Renderer`` does on the context it picks itself.
 
 Each frame shows the scene at one control step of a replay (the arm at the joint angles it
 reached, :attr:`ReplayResult.q_exec`) with the executed tip path up to that step drawn into
-the scene as capsules: dark and thicker where the brush touches the paper (the trajectory's
-contact flags, or tip z <= 0 mm without them), thin blue in the air.
+the scene as capsules: dark and thicker on the paper's surface where the brush touches it
+(the trajectory's contact flags, or tip z <= 0 mm without them), thin blue in the air.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ __all__ = [
     "require_gl_backend",
     "render_replay_frames",
     "path_segments",
+    "tip_path_world",
 ]
 
 GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
@@ -77,7 +78,8 @@ INK_RGBA = (0.05, 0.05, 0.08, 1.0)
 AIR_RGBA = (0.2, 0.45, 0.95, 0.8)
 HEADLIGHT_AMBIENT = (0.35, 0.35, 0.35)
 HEADLIGHT_DIFFUSE = (0.75, 0.75, 0.75)
-INK_WIDTH_MM = 1.2
+INK_WIDTH_MM = 1.5
+INK_LIFT_MM = 0.3
 AIR_WIDTH_MM = 0.5
 
 
@@ -151,7 +153,7 @@ class CameraView:
 #: "arm": the whole arm beside the paper; "paper": a close-up of the cell and the brush.
 VIEWS: dict[str, CameraView] = {
     "arm": CameraView((-0.16, 0.0, 0.2), 1.05, 135.0, -22.0),
-    "paper": CameraView((0.0, 0.0, 0.02), 0.3, 60.0, -45.0),
+    "paper": CameraView((0.0, 0.0, 0.012), 0.26, 60.0, -45.0),
 }
 
 
@@ -170,6 +172,20 @@ def path_segments(pos_m: np.ndarray, contact: np.ndarray, max_segments: int) -> 
     idx = np.unique(np.r_[np.arange(0, len(pos_m), step), len(pos_m) - 1])
     p, c = pos_m[idx], contact[idx]
     return np.stack([p[:-1], p[1:]], axis=1), c[:-1] & c[1:]
+
+
+def tip_path_world(scene: Scene, executed: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The tip path to draw: ((K, 3) world positions in m, (K,) bool contact).
+
+    Contact comes from the trajectory's flags, or tip z <= 0 mm without them. A pressing tip
+    is below the paper's surface (z < 0), where the paper would hide it: contact points are
+    drawn on the paper, ``INK_LIFT_MM`` above it; points in the air where they are.
+    """
+    pos = np.array(executed.pos, dtype=np.float64)
+    contact = np.asarray(executed.contact if executed.contact is not None else pos[:, 2] <= 0.0, dtype=bool)
+    pos[contact, 2] = INK_LIFT_MM
+    p_w, _ = scene.paper_to_world(pos, executed.quat)
+    return p_w, contact
 
 
 class OffscreenRenderer:
@@ -330,7 +346,8 @@ def render_replay_frames(
         every: render every ``every``-th control step, plus the last.
         steps: explicit control steps to render instead (overrides ``every``).
         width, height: image size, px.
-        view: a :data:`VIEWS` name ("arm", "paper") or a :class:`CameraView`.
+        view: a :data:`VIEWS` name ("arm", "paper"), "both" (the two side by side, each
+            ``width // 2`` wide), or a :class:`CameraView`.
         gif: also write an animated GIF, ``gif_width`` px wide, played at the replay's speed.
         backend: "egl" or "osmesa" (default :func:`gl_backend`).
         max_segments: the drawn path is thinned to at most this many capsules.
@@ -346,28 +363,35 @@ def render_replay_frames(
     K = len(q)
     if len(executed) != K or q.shape[1] != scene.arm.n:
         raise ValueError(f"q must be (K, {scene.arm.n}) with one executed pose per row; got {q.shape} and {len(executed)} poses")
-    if isinstance(view, str) and view not in VIEWS:
-        raise ValueError(f"unknown view {view!r}; use one of {', '.join(VIEWS)}")
-    cam = VIEWS[view] if isinstance(view, str) else view
+    if isinstance(view, str) and view not in VIEWS and view != "both":
+        raise ValueError(f"unknown view {view!r}; use one of {', '.join(VIEWS)} or 'both'")
+    # "both": the two views side by side, each half the width.
+    cams = [VIEWS["arm"], VIEWS["paper"]] if view == "both" else [VIEWS[view] if isinstance(view, str) else view]
+    tile_w = width // len(cams)
+    if tile_w < 16:
+        raise ValueError(f"width {width} px is too small for {len(cams)} views side by side")
     sel = _select_steps(K, every, steps)
     wall0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    p_w, _ = scene.paper_to_world(executed.pos, executed.quat)
-    contact = executed.contact if executed.contact is not None else executed.pos[:, 2] <= 0.0
+    p_w, contact = tip_path_world(scene, executed)
     c = scene.placement.cell_mm / 2.0
     centre, _ = scene.paper_to_world(np.array([c, c, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
-    lookat = centre + np.asarray(cam.lookat_offset_m)
     d = mujoco.MjData(scene.model)
     frames: list[Path] = []
     images: list[np.ndarray] = []
-    with OffscreenRenderer(scene.model, width, height, backend=backend, max_extra_geoms=max_segments + 1) as r:
-        r.aim(lookat, cam)
+    with OffscreenRenderer(scene.model, tile_w, height, backend=backend, max_extra_geoms=max_segments + 1) as r:
         for k in sel:
             scene.set_q(q[k], d)
             segs, on = path_segments(p_w[: k + 1], contact[: k + 1], max_segments)
             text = ("t\nstep", f"{executed.t[k] - executed.t[0]:.2f} s\n{k} / {K - 1}") if label else None
-            img = r.render(d, segs, on, text=text)
+            tiles = []
+            for i, cam in enumerate(cams):
+                r.aim(centre + np.asarray(cam.lookat_offset_m), cam)
+                tiles.append(r.render(d, segs, on, text=text if i == 0 else None))
+            img = np.hstack(tiles)
+            if img.shape[1] < width:  # an odd width split in two: pad the last column
+                img = np.pad(img, ((0, 0), (0, width - img.shape[1]), (0, 0)), mode="edge")
             f = out / f"frame_{int(k):05d}.png"
             Image.fromarray(img).save(f, optimize=True)
             frames.append(f)
@@ -385,4 +409,4 @@ def render_replay_frames(
         pics[0].save(gif_path, save_all=True, append_images=pics[1:], duration=durations, loop=0, optimize=True)
     return RenderedFrames(frames, sel, executed.t[sel].copy(), gif_path, backend_used, (width, height),
                           time.perf_counter() - wall0,
-                          extra={"view": view if isinstance(view, str) else asdict(cam), "every": every})
+                          extra={"view": view if isinstance(view, str) else asdict(view), "every": every})
