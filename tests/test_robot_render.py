@@ -28,6 +28,24 @@ def test_no_gl_message_names_the_packages():
         assert pkg in NO_GL_MESSAGE
 
 
+def test_without_gl_a_clear_error_naming_the_packages(monkeypatch, tmp_path, capsys):
+    import callibench.robot.render as render
+    from callibench.cli import main
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+    monkeypatch.setattr(render, "_probe", lambda backend, timeout_s=60.0: False)
+    monkeypatch.setattr(render, "_backend_cache", {})
+    assert render.gl_backend() is None
+    with pytest.raises(RuntimeError, match="libegl-mesa0"):
+        render.require_gl_backend()
+    # The CLI refuses before replaying: exit 2 with the packages in the message.
+    assert main(["replay", str(tmp_path / "any.mcap"), "--frames", str(tmp_path / "f")]) == 2
+    assert "libosmesa6" in capsys.readouterr().err
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert render.gl_backend() == "osmesa"  # an explicit choice is taken as given
+
+
 def test_path_segments_thin_and_flag_contact():
     p = np.column_stack([np.arange(11.0), np.zeros(11), np.zeros(11)])
     c = np.array([0, 0, 1, 1, 1, 1, 1, 0, 0, 0, 0], bool)
