@@ -1,7 +1,7 @@
 """callibench.metrics: image and trajectory metrics and their registry.
 
 Image metrics (coverage images, float H x W in [0, 1], 1 = ink):
-:func:`iou`, :func:`cldice`, :func:`psnr`.
+:func:`iou`, :func:`cldice`, :func:`psnr`, :func:`enc` (encoder similarity).
 Trajectory metrics (Sec. IV-D of the paper): :func:`xyz_cosine`, :func:`rmse`,
 :func:`frechet`, :func:`orientation_mae`.
 Registry: :data:`METRICS`, :func:`get_metric`, :class:`MetricSpec`.
@@ -9,6 +9,7 @@ Exact definitions: ``docs/metrics.md``.
 """
 
 from .alignment import DEFAULT_N_POINTS, PreparedPaths, kabsch, prepare_paths, resample_path
+from .enc import ENC_VERSION, EncWeightsMissing, enc
 from .frechet import discrete_frechet
 from .image import DEFAULT_THRESHOLD, PSNR_CAP_DB, binarize, cldice, iou, psnr
 from .registry import METRICS, MetricSpec, get_metric, metrics_of_kind
@@ -17,6 +18,8 @@ from .trajectory import frechet, orientation_mae, rmse, xyz_cosine
 __all__ = [
     "DEFAULT_N_POINTS",
     "DEFAULT_THRESHOLD",
+    "ENC_VERSION",
+    "EncWeightsMissing",
     "PSNR_CAP_DB",
     "METRICS",
     "MetricSpec",
@@ -24,6 +27,7 @@ __all__ = [
     "binarize",
     "cldice",
     "discrete_frechet",
+    "enc",
     "frechet",
     "get_metric",
     "iou",

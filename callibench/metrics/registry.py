@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Literal
 
 from . import image, trajectory
+from .enc import ENC_VERSION, enc
 
 __all__ = ["MetricSpec", "METRICS", "get_metric", "metrics_of_kind"]
 
@@ -82,6 +83,8 @@ _SPECS: tuple[MetricSpec, ...] = (
                "hard clDice of ink regions (coverage >= 0.5), skimage skeletons"),
     MetricSpec("psnr", image.psnr, "dB", True, (0.0, image.PSNR_CAP_DB), "1", "image",
                "PSNR of coverage images, data range 1, capped at 100 dB"),
+    MetricSpec("enc", enc, "", True, (-1.0, 1.0), ENC_VERSION, "image",
+               "cosine similarity of the project's self-supervised ViT embeddings (docs/metrics.md, Enc)"),
     MetricSpec("xyz_cosine", trajectory.xyz_cosine, "", True, (-1.0, 1.0), "1", "trajectory",
                "cosine of xy-centred 256-point arc-length-resampled paths"),
     MetricSpec("rmse", trajectory.rmse, "mm", False, (0.0, math.inf), "1", "trajectory",
