@@ -8,6 +8,11 @@ Entry point for other parts (evaluation, /s rendering of executed poses)::
     result.executed   # Trajectory the arm wrote (paper frame, mm, xyzw)
     result.report     # JSON-able dict: tracking, reachability, limits, timing, arm, placement, rates
 
+Pictures of the arm writing (offscreen MuJoCo through EGL or OSMesa)::
+
+    from callibench.robot.render import render_replay_frames
+    render_replay_frames(scene, result.q_exec, result.executed, "frames/", every=10, gif=True)
+
 Heavy imports (mujoco, cvxpy) happen inside the functions, so importing this package is cheap.
 """
 
