@@ -8,10 +8,14 @@ Per trajectory (wall time of the batch / batch size), both sides at batch B and 
 * forward + backward: S_psi + renderer + eq. (6) image loss, backward to the trajectory
   (positions and quaternions) with the surrogate frozen (the simulator has no backward).
 
-Trajectories are the demo root's train split resampled to T frames (uniform in time),
-cycled up to B. Ratios are simulator time / surrogate time from the same run.
+Trajectories: the train split of ``--data`` (default: a fresh demo root), each resampled
+uniformly in time to the surrogate's rate (120 Hz) and cut to a window of T frames starting
+10 frames before its first pressed frame (z < 0), so both sides see real writing at the
+rate the surrogate works at (a log shorter than T is resampled to T frames over its whole
+duration instead); cycled up to B. Ratios are simulator time / surrogate time from the same
+run. Threads: ``--threads`` for torch; the simulator runs its own (numpy) code.
 
-    .venv/bin/python benchmarks/forward.py --batch 32 --frames 384 [--checkpoint DIR] [--threads 1]
+    .venv/bin/python benchmarks/forward.py --batch 32 --frames 384 [--data ROOT] [--checkpoint DIR] [--threads 1]
 """
 
 from __future__ import annotations
@@ -33,6 +37,19 @@ def _timeit(fn, repeat: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _window(traj, rate_hz: float, T: int):
+    """``traj`` at ``rate_hz``, frames [s, s + T) with s 10 frames before the first pressed one;
+    a trajectory shorter than T frames at that rate is resampled to T frames over its duration."""
+    from callibench.trajectory import Trajectory
+
+    tr = traj.resample_time(rate_hz)
+    if len(tr) < T:
+        return traj.resample_time(n=T)
+    down = np.nonzero(tr.pos[:, 2] < 0)[0]
+    s = min(max(0, int(down[0]) - 10) if len(down) else 0, len(tr) - T)
+    return Trajectory(tr.t[s : s + T], tr.pos[s : s + T], tr.quat[s : s + T])
 
 
 def main() -> None:
@@ -57,12 +74,13 @@ def main() -> None:
 
     root = args.data or write_demo_root(Path(tempfile.mkdtemp()) / "demo")
     base = [s.trajectory for s in CalliTrajDataset(root, "train")]
-    trajs = [base[i % len(base)].resample_time(n=args.frames) for i in range(args.batch)]
     if args.config == "checkpoint":
         model, _ = load_checkpoint(args.checkpoint)
     else:
         torch.manual_seed(0)
         model = ContactSurrogate(CONFIGS[args.config]).eval()
+    windows = [_window(tr, model.config.rate_hz, args.frames) for tr in base]
+    trajs = [windows[i % len(windows)] for i in range(args.batch)]
     for p in model.parameters():
         p.requires_grad_(False)
     canvas = DEFAULT_CANVAS

@@ -104,7 +104,7 @@ def test_gradients_reach_trajectory_through_frozen_surrogate():
 
 def test_stage1_tiny_run_and_cache(tmp_path):
     from callibench.data.demo import write_demo_root
-    from callibench.forward.stage1 import TrainSettings, build_teacher_data, save_trained, train_surrogate
+    from callibench.forward.stage1 import TrainSettings, build_teacher_data, save_trained, simulator_version, train_surrogate
     from callibench.sim import BrushParams
 
     root = write_demo_root(tmp_path / "demo")
@@ -113,15 +113,23 @@ def test_stage1_tiny_run_and_cache(tmp_path):
     data = build_teacher_data(root, "train", params=prm, rate_hz=60.0, n_aug=1, log=msgs.append)
     assert data.states.shape[-1] == STATE_DIM and data.pos.shape[0] == 2 * 5
     assert (data.states[..., 0][data.mask] > 0.5).any()
+    msgs.clear()
     again = build_teacher_data(root, "train", params=prm, rate_hz=60.0, n_aug=1, log=msgs.append)
-    assert any("cache hit" in m for m in msgs)
+    assert any("10 from the cache" in m and "0 to simulate" in m for m in msgs), msgs
     np.testing.assert_array_equal(again.states, data.states)
+    assert data.meta["simulator_version"] == simulator_version() and len(simulator_version()) >= 16
+    # Another brush is another teacher: nothing is reused.
+    msgs.clear()
+    build_teacher_data(root, "train", params=dataclasses.replace(prm, friction=0.31), rate_hz=60.0, n_aug=0,
+                       log=msgs.append)
+    assert any("0 from the cache" in m for m in msgs), msgs
     cfg = dataclasses.replace(TINY, rate_hz=60.0)
     model, rows = train_surrogate(data, cfg, TrainSettings(epochs=2, batch_size=5), log=msgs.append)
     assert len(rows) == 2 and np.isfinite(rows[-1]["train_loss"])
     save_trained(tmp_path / "ck", model, data, TrainSettings(epochs=2), rows)
     _, info = load_checkpoint(tmp_path / "ck")
     assert info["data_hash"] == data.meta["data_hash"] and info["brush"]["n_bristles"] == 40
+    assert info["simulator_version"] == simulator_version()
 
 
 def test_cli_registers_train_surrogate():

@@ -34,7 +34,10 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--rate", type=float, default=120.0, help="surrogate frame rate, Hz")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="teacher-state cache folder (default ROOT/cache/surrogate); sequences are cached one file each")
     p.add_argument("--data-note", default="", help="a note on the data recorded in the checkpoint (e.g. how the root was made)")
+    p.add_argument("--val-split", default="val", help="split whose teacher loss is logged every 10 epochs ('' to skip)")
     p.add_argument("--eval-split", default="collected", help="split for the ink fidelity report ('' to skip)")
     p.set_defaults(func=cmd_train_surrogate)
 
@@ -47,8 +50,12 @@ def _command_line(args: argparse.Namespace) -> str:
         parts.append("--data ROOT")
     parts += [f"--config {args.config}", f"--out {args.out}", f"--epochs {args.epochs}", f"--batch-size {args.batch_size}",
               f"--lr {args.lr:g}", f"--augment {args.augment}", f"--rate {args.rate:g}", f"--seed {args.seed}"]
+    if args.val_split != "val":
+        parts.append(f"--val-split '{args.val_split}'")
     if args.eval_split != "collected":
         parts.append(f"--eval-split '{args.eval_split}'")
+    if args.data_note:
+        parts.append("--data-note NOTE")
     return " ".join(parts)
 
 
@@ -79,15 +86,18 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
         log_lines.append(msg)
 
     config = dataclasses.replace(CONFIGS[args.config], rate_hz=float(args.rate))
-    data = build_teacher_data(root, "train", rate_hz=config.rate_hz, n_aug=args.augment, seed=args.seed, log=log)
+    data = build_teacher_data(root, "train", rate_hz=config.rate_hz, n_aug=args.augment, seed=args.seed,
+                              cache_dir=args.cache_dir, log=log)
     val = None
-    try:
-        from ..data.dataset import CalliTrajDataset
+    if args.val_split:
+        try:
+            from ..data.dataset import CalliTrajDataset
 
-        if len(CalliTrajDataset(root, "val")) > 0:
-            val = build_teacher_data(root, "val", rate_hz=config.rate_hz, n_aug=0, seed=args.seed, log=log)
-    except ValueError:
-        val = None
+            if len(CalliTrajDataset(root, args.val_split)) > 0:
+                val = build_teacher_data(root, args.val_split, rate_hz=config.rate_hz, n_aug=0, seed=args.seed,
+                                         cache_dir=args.cache_dir, log=log)
+        except ValueError:
+            val = None
     settings = TrainSettings(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
     log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
         f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")

@@ -9,12 +9,18 @@ handle (<= 10 deg about a random horizontal axis) and a time scale in [0.7, 1.4]
 speed). The targets stay the simulator's own output for the trajectory it was given; the
 variants only widen the input distribution when the dataset is as small as the demo root.
 
-Cache. The states are stored as one ``.npz`` under ``<root>/cache/surrogate/`` named by a
-key over the data hash (sha256 of the split's sample ids and log bytes), the simulator
-version (:func:`simulator_version`: a hash of the ``callibench.sim`` source files, so any
-change to the simulator's code invalidates old teacher states), the brush parameters, the
-rate, the augmentation count and the seed; a second run with the same inputs loads it
-instead of simulating. The same simulator version is stored in the checkpoint's config.
+Variant k of a sample draws its ranges from a generator seeded by (seed, sample id, k), so a
+sample's variants do not depend on the rest of the split.
+
+Cache. Each simulated sequence (resampled poses and contact states) is one ``.npz`` under
+``<cache>/sequences/`` (default cache ``<root>/cache/surrogate/``), named by the sample id,
+the variant and a key over the log's bytes (sha256), the simulator version
+(:func:`simulator_version`: a hash of the ``callibench.sim`` source files, so any change to
+the simulator's code invalidates old teacher states), the brush parameters, the rate, the
+variant index and the seed. A rerun, a grown dataset (e.g. a CalliTraj-synth build still
+writing logs) or another root with the same logs simulates only the missing sequences. The
+checkpoint records the split's data hash (sha256 of its sample ids and log bytes) and the
+simulator version.
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ __all__ = [
     "data_description",
 ]
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 def simulator_version() -> str:
@@ -134,7 +140,8 @@ class TeacherData:
     Attributes:
         pos: (N, T, 3) float32 mm; quat: (N, T, 4) float32; states: (N, T, 68) float32 packed
         contact states; lengths: (N,) int frames; source: (N,) sample id of each sequence;
-        meta: dict (key, data hash, brush params, rate, n_aug, seed, simulation time).
+        meta: dict (data hash, simulator version, brush params, rate, n_aug, seed, cache hits,
+        simulation time).
         Frames past a sequence's length repeat its last pose and are masked out.
     """
 
@@ -153,6 +160,20 @@ class TeacherData:
 
 def _pad(arrs: Sequence[np.ndarray], T: int) -> np.ndarray:
     return np.stack([np.concatenate([a, np.repeat(a[-1:], T - len(a), axis=0)]) if len(a) < T else a for a in arrs])
+
+
+def _sequence_key(log_digest: str, sample_id: str, variant: int, sim_v: str, brush: dict[str, Any], rate_hz: float,
+                  seed: int) -> str:
+    """16-hex-digit cache key of one teacher sequence (see the module docstring)."""
+    src = json.dumps({"v": CACHE_VERSION, "log": log_digest, "sample": sample_id, "variant": variant, "sim": sim_v,
+                      "brush": brush, "rate": rate_hz, "seed": seed}, sort_keys=True)
+    return hashlib.sha256(src.encode()).hexdigest()[:16]
+
+
+def _variant_rng(seed: int, sample_id: str, variant: int) -> np.random.Generator:
+    """The augmentation generator of one (sample, variant): independent of the split's other samples."""
+    sid = int.from_bytes(hashlib.sha256(sample_id.encode()).digest()[:8], "little")
+    return np.random.default_rng([seed, sid, variant])
 
 
 def build_teacher_data(
@@ -176,64 +197,68 @@ def build_teacher_data(
         n_aug: augmented variants per trajectory besides the original.
         seed: seed of the augmentation and of the simulator's root sampling.
         sim_batch: trajectories per ``simulate_batch`` call.
-        cache_dir: where the npz goes; default ``<root>/cache/surrogate``.
+        cache_dir: where the per-sequence npz files go; default ``<root>/cache/surrogate``.
+            Sequences are cached one file each as soon as they are simulated, so an
+            interrupted run, a grown dataset or another root holding the same logs
+            simulates only what is missing.
     """
+    from ..data.dataset import CalliTrajDataset
     from ..sim import BrushParams, simulate_batch
 
     params = params or BrushParams()
+    brush = params.to_dict()
     dh = data_hash(root, split)
     sim_v = simulator_version()
-    key_src = json.dumps(
-        {"v": CACHE_VERSION, "data": dh, "sim": sim_v, "brush": params.to_dict(), "rate": rate_hz, "n_aug": n_aug,
-         "seed": seed},
-        sort_keys=True,
-    )
-    key = hashlib.sha256(key_src.encode()).hexdigest()[:16]
     cache = Path(cache_dir) if cache_dir is not None else Path(root) / "cache" / "surrogate"
-    f = cache / f"teacher-{split}-{key}.npz"
-    if f.is_file():
-        z = np.load(f, allow_pickle=False)
-        log(f"teacher cache hit: {f}")
-        return TeacherData(z["pos"], z["quat"], z["states"], z["lengths"], z["source"], json.loads(str(z["meta"])))
-    rng = np.random.default_rng(seed)
-    trajs: list[Trajectory] = []
-    source: list[str] = []
-    for sid, tr in split_trajectories(root, split):
+    folder = cache / "sequences"
+    ds = CalliTrajDataset(root, split)
+    items: list[tuple[str, int, Path]] = []
+    trajs: dict[Path, Trajectory] = {}
+    for s in ds:
+        sid = s.meta.sample_id
+        rel = ds.index.loc[ds.index["sample_id"] == sid, "path"].iloc[0]
+        digest = hashlib.sha256((Path(root) / rel).read_bytes()).hexdigest()
         for k in range(n_aug + 1):
-            v = tr if k == 0 else augment_trajectory(tr, rng)
-            trajs.append(v.resample_time(rate_hz))
-            source.append(sid)
-    if not trajs:
+            f = folder / f"{sid}-v{k}-{_sequence_key(digest, sid, k, sim_v, brush, rate_hz, seed)}.npz"
+            items.append((sid, k, f))
+            if not f.is_file():
+                tr = s.trajectory if k == 0 else augment_trajectory(s.trajectory, _variant_rng(seed, sid, k))
+                trajs[f] = tr.resample_time(rate_hz)
+    if not items:
         raise ValueError(f"{root}: split {split!r} has no samples to drive the simulator with")
+    n_hit = len(items) - len(trajs)
+    log(f"teacher {split}: {len(items)} sequences, {n_hit} from the cache {folder}, {len(trajs)} to simulate")
     t0 = time.perf_counter()
-    states = []
-    for i in range(0, len(trajs), sim_batch):
-        for r in simulate_batch(trajs[i : i + sim_batch], params, DEFAULT_CANVAS, seed, ink=False):
-            states.append(r.contact.to_array().astype(np.float32))
-        log(f"simulated {min(i + sim_batch, len(trajs))}/{len(trajs)} trajectories ({time.perf_counter() - t0:.1f} s)")
+    todo = list(trajs)
+    if todo:
+        folder.mkdir(parents=True, exist_ok=True)
+    for i in range(0, len(todo), sim_batch):
+        chunk = todo[i : i + sim_batch]
+        for f, r in zip(chunk, simulate_batch([trajs[f] for f in chunk], params, DEFAULT_CANVAS, seed, ink=False)):
+            tr = trajs[f]
+            tmp = f.with_name(f.stem + ".tmp.npz")
+            np.savez_compressed(tmp, pos=tr.pos.astype(np.float32), quat=tr.quat.astype(np.float32),
+                                states=r.contact.to_array().astype(np.float32))
+            tmp.replace(f)
+        log(f"simulated {min(i + sim_batch, len(todo))}/{len(todo)} trajectories ({time.perf_counter() - t0:.1f} s)")
     sim_s = time.perf_counter() - t0
-    T = max(len(t) for t in trajs)
+    pos, quat, states = [], [], []
+    for _, _, f in items:
+        with np.load(f, allow_pickle=False) as z:
+            pos.append(z["pos"])
+            quat.append(z["quat"])
+            states.append(z["states"])
+    T = max(len(p) for p in pos)
     meta = {
-        "key": key, "data_hash": dh, "simulator_version": sim_v, "split": split, "brush": params.to_dict(),
-        "rate_hz": rate_hz,
-        "n_aug": n_aug, "seed": seed, "n_sequences": len(trajs), "simulation_s": sim_s,
+        "data_hash": dh, "simulator_version": sim_v, "split": split, "brush": brush, "rate_hz": rate_hz,
+        "n_aug": n_aug, "seed": seed, "n_sequences": len(items), "n_cached": n_hit, "simulation_s": sim_s,
+        "cache_version": CACHE_VERSION,
     }
-    data = TeacherData(
-        _pad([t.pos.astype(np.float32) for t in trajs], T),
-        _pad([t.quat.astype(np.float32) for t in trajs], T),
-        _pad(states, T),
-        np.array([len(t) for t in trajs]),
-        np.array(source),
-        meta,
-    )
+    data = TeacherData(_pad(pos, T), _pad(quat, T), _pad(states, T), np.array([len(p) for p in pos]),
+                       np.array([sid for sid, _, _ in items]), meta)
     # Padded state frames repeat the last frame; they are masked, but zero them for clarity.
     data.states[~data.mask] = 0.0
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = f.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, pos=data.pos, quat=data.quat, states=data.states, lengths=data.lengths,
-                        source=data.source, meta=json.dumps(meta, sort_keys=True))
-    tmp.replace(f)
-    log(f"teacher cache written: {f} ({len(trajs)} sequences, {T} frames max, {sim_s:.1f} s simulation)")
+    log(f"teacher {split}: {len(items)} sequences, {T} frames max, {sim_s:.1f} s simulation")
     return data
 
 

@@ -1,0 +1,356 @@
+"""The paper's Table I: three forward models driven by the recorded trajectories of a split,
+each compared with the scans.
+
+* ``centerline``: the recorded tip path projected on the paper (frames with the tip below it,
+  z < 0, form the strokes), each point drawn with the width that the simulator's
+  width-depth calibration (:func:`callibench.sim.calibration.width_map`, ``"sim"``,
+  measured on the default brush) gives for its press depth -z, by the /m drawing function
+  (:func:`callibench.protocols.render_centerline`: capsules between consecutive points,
+  radius linear along each, 1 px anti-aliased edge).
+* ``particle``: the particle simulator with the default :class:`~callibench.sim.BrushParams`
+  (:func:`callibench.sim.simulate`, its area-coverage ink).
+* ``surrogate``: the neural contact surrogate S_psi + the differentiable soft renderer
+  (:func:`callibench.forward.raster.render_states`, default settings).
+
+Particle and surrogate see the same input: the trajectory resampled uniformly in time to the
+surrogate's rate (120 Hz for the committed checkpoint; CalliTraj-synth is recorded at
+120 Hz, so this keeps its frames). Each model's ink is scored against the scan by every
+image metric of :data:`callibench.metrics.METRICS` (mIoU, clDice, PSNR, and Enc where it is
+registered) through :func:`callibench.evaluate.score_prediction`; rows have the schema of
+:func:`callibench.evaluate.row_base`, protocol ``"forward"`` and method = the model's name,
+which is what :func:`callibench.leaderboard.build_tables` lays out as Table I. The
+surrogate's ink is also compared with the particle simulator's (its teacher) on the same
+trajectory: :func:`fidelity_summary` gives the mean IoU / clDice of surrogate vs particle
+and the drops mean(particle vs scan) - mean(surrogate vs scan).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ..canvas import Canvas
+from ..trajectory import Centerline, Trajectory
+
+__all__ = [
+    "FORWARD_MODELS",
+    "ForwardProtocol",
+    "ForwardModel",
+    "depth_to_width",
+    "trajectory_centerline",
+    "make_models",
+    "run_table1",
+    "fidelity_summary",
+]
+
+FORWARD_MODELS: tuple[str, ...] = ("centerline", "particle", "surrogate")
+TABLE1_VERSION = "1"
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ForwardProtocol:
+    """The ``forward`` protocol of one model's rows (what :func:`callibench.evaluate.row_base` reads).
+
+    Attributes:
+        model: forward model name (one of :data:`FORWARD_MODELS`).
+        rate_hz: rate the trajectories are resampled to, Hz (None = as recorded; centerline).
+        settings: the model's own settings (JSON-ready: calibration, brush hash, checkpoint hash).
+        brush: the simulator's BrushParams where the model involves one (particle; the
+            surrogate's teacher), else None.
+    """
+
+    model: str
+    rate_hz: float | None
+    settings: dict[str, Any] = field(default_factory=dict)
+    brush: Any = None
+    name: str = "forward"
+    version: str = TABLE1_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings: name, version, model, rate and the model's settings."""
+        return {"name": self.name, "version": self.version, "model": self.model, "rate_hz": self.rate_hz,
+                **self.settings}
+
+    def settings_hash(self) -> str:
+        """16-hex-digit hash of :meth:`to_dict`."""
+        return _hash(self.to_dict())
+
+
+@dataclass
+class ForwardModel:
+    """One forward model: trajectory -> ink.
+
+    Attributes:
+        name: row method name. version: its version string (recorded per row).
+        protocol: its :class:`ForwardProtocol`.
+        render: ``render(traj, canvas) -> float32 (H, W)`` coverage in [0, 1].
+        output: the output kind recorded in rows ("ink": a forward model outputs an image).
+        uses_reference: False (the model sees the recorded trajectory, never the scan).
+    """
+
+    name: str
+    version: str
+    protocol: ForwardProtocol
+    render: Callable[[Trajectory, Canvas], np.ndarray]
+    output: str = "ink"
+    uses_reference: bool = False
+
+
+def depth_to_width(cal: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """Invert a width -> tip-height calibration map into press depth (mm, >= 0) -> width (mm).
+
+    Args:
+        cal: a :class:`~callibench.sim.calibration.WidthDepthMap` (monotone knots ``width_mm``
+            increasing, ``z_mm`` non-increasing; z < 0 pressed in).
+
+    Returns:
+        f(depth_mm) -> full stroke width in mm, any shape: piecewise linear through the knots
+        (depth = -z); depths above the deepest knot give its width; depth 0 (a touch) gives
+        the width of the first contact knot. Knots of equal depth keep the widest width.
+    """
+    w = np.asarray(cal.width_mm, float)
+    d = -np.asarray(cal.z_mm, float)
+    order = np.lexsort((-w, d))
+    d, w = d[order], w[order]
+    keep = np.concatenate([[True], np.diff(d) > 1e-12])
+    d, w = d[keep], np.maximum.accumulate(w[keep])
+
+    def f(depth_mm: np.ndarray) -> np.ndarray:
+        return np.interp(np.asarray(depth_mm, float), d, w)
+
+    return f
+
+
+def trajectory_centerline(traj: Trajectory, width_of_depth: Callable[[np.ndarray], np.ndarray]) -> Centerline:
+    """The recorded tip path projected on the paper, as a Centerline with calibrated widths.
+
+    Args:
+        traj: the recorded trajectory (tip positions in mm; z < 0 = pressed into the paper).
+        width_of_depth: press depth (mm) -> full width (mm), e.g. :func:`depth_to_width`.
+
+    Returns:
+        One stroke per maximal run of frames with z < 0: its tip xy (N, 2) mm and widths
+        width_of_depth(-z) (N,) mm. An empty Centerline when the tip never goes below the paper.
+    """
+    down = traj.pos[:, 2] < 0.0
+    strokes, widths = [], []
+    k, T = 0, len(down)
+    while k < T:
+        if not down[k]:
+            k += 1
+            continue
+        e = k
+        while e < T and down[e]:
+            e += 1
+        strokes.append(traj.pos[k:e, :2])
+        widths.append(np.maximum(width_of_depth(-traj.pos[k:e, 2]), 0.0))
+        k = e
+    return Centerline(strokes, widths)
+
+
+def _file_hash(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] = FORWARD_MODELS,
+                calibration: str = "sim") -> list[ForwardModel]:
+    """The Table I forward models.
+
+    Args:
+        checkpoint: surrogate checkpoint folder (``model.safetensors`` + ``config.json``).
+        seed: the particle simulator's seed (its bristle-root sampling).
+        names: which of :data:`FORWARD_MODELS` to build, in this order.
+        calibration: the width-depth map name of the centerline model.
+
+    Returns:
+        The models, each with its protocol settings and version.
+    """
+    from ..protocols import brush_hash, calibration_hash, render_centerline
+    from ..sim import BrushParams, simulate
+    from ..sim.calibration import width_map
+    from .fidelity import surrogate_ink
+    from .stage1 import simulator_version
+    from .surrogate import load_checkpoint
+
+    unknown = [n for n in names if n not in FORWARD_MODELS]
+    if unknown:
+        raise ValueError(f"unknown forward model(s) {unknown}; have {', '.join(FORWARD_MODELS)}")
+    params = BrushParams()
+    sim_v = simulator_version()
+    models: list[ForwardModel] = []
+    need_sur = "surrogate" in names
+    model = cfg = None
+    if need_sur:
+        model, cfg = load_checkpoint(checkpoint)
+    rate = float(model.config.rate_hz) if model is not None else 120.0
+    for n in names:
+        if n == "centerline":
+            cal = width_map(calibration)
+            wod = depth_to_width(cal)
+
+            def render_cl(traj: Trajectory, canvas: Canvas, wod: Callable[[np.ndarray], np.ndarray] = wod) -> np.ndarray:
+                cl = trajectory_centerline(traj, wod)
+                return render_centerline(cl, canvas, 1.0) if len(cl) else np.zeros(canvas.shape, np.float32)
+
+            prot = ForwardProtocol("centerline", None, {"calibration": calibration,
+                                                        "calibration_hash": calibration_hash(cal), "edge_px": 1.0})
+            models.append(ForwardModel("centerline", f"{TABLE1_VERSION}+cal.{calibration_hash(cal)}", prot, render_cl))
+        elif n == "particle":
+            def render_sim(traj: Trajectory, canvas: Canvas) -> np.ndarray:
+                return simulate(traj.resample_time(rate), params, canvas, seed).ink.astype(np.float32)
+
+            prot = ForwardProtocol("particle", rate, {"brush_hash": brush_hash(params), "simulator_version": sim_v,
+                                                      "seed": int(seed)}, params)
+            models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim))
+        else:
+            assert model is not None and cfg is not None
+            ck = _file_hash(Path(checkpoint) / "model.safetensors")
+
+            def render_sur(traj: Trajectory, canvas: Canvas) -> np.ndarray:
+                tr = traj.resample_time(rate)
+                return surrogate_ink(model, tr.pos, tr.quat, canvas)
+
+            prot = ForwardProtocol("surrogate", rate, {"checkpoint_hash": ck, "config": cfg.get("model", {}).get("name"),
+                                                       "teacher_simulator_version": cfg.get("simulator_version"),
+                                                       "renderer": "soft-sdf eps=0.25px tau_c=0.05"}, params)
+            models.append(ForwardModel("surrogate", f"{TABLE1_VERSION}+ck.{ck}", prot, render_sur))
+    return models
+
+
+def run_table1(
+    root: str | Path,
+    models: Sequence[ForwardModel],
+    out_dir: str | Path,
+    *,
+    split: str = "collected",
+    seed: int = 0,
+    limit: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Drive every model with the split's recorded trajectories; append rows to ``out_dir``.
+
+    Rows go to ``out_dir/<model>__<dataset>__<split>__forward.jsonl`` (appended one complete
+    line at a time by :func:`callibench.evaluate.append_row`; a rerun skips samples that
+    already have a row of the same run), each model's ink to the ``.predictions`` folder
+    beside it (:func:`callibench.evaluate.save_prediction`: the driving trajectory, the ink as
+    ``render`` and the scan as ``input``, 8-bit). A sample without a trajectory or a scan is
+    a failed row (no values, counted).
+
+    Returns {"rows": {model: [rows of this run key]}, "pairs": per-sample IoU and clDice of the
+    surrogate's saved ink against the particle simulator's (samples where both have one),
+    "dataset", "split", "n": samples, "files": {model: path}}.
+    """
+    from ..evaluate import (
+        append_row,
+        failed_result,
+        load_saved_prediction,
+        load_split,
+        read_rows,
+        result_filename,
+        row_base,
+        safe_name,
+        save_prediction,
+        score_prediction,
+    )
+    from ..metrics.image import cldice, iou
+
+    source = load_split(split, data=root)
+    ids = source.ids[:limit] if limit is not None else list(source.ids)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files, bases, done = {}, {}, {}
+    for m in models:
+        base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit)
+        f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None)
+        key = tuple(base.get(k) for k in ("method", "dataset", "split", "protocol", "calibration"))
+        old = read_rows(f, repair=True)
+        files[m.name], bases[m.name] = f, base
+        done[m.name] = {r["sample_id"] for r in old if tuple(r.get(k) for k in ("method", "dataset", "split", "protocol",
+                                                                                  "calibration")) == key}
+    pairs: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
+    for k, sid in enumerate(ids):
+        todo = [m for m in models if sid not in done[m.name]]
+        if not todo:
+            continue
+        sample = source.load(sid)
+        inks: dict[str, np.ndarray] = {}
+        for m in todo:
+            timings: dict[str, Any] = {"predict_s": None, "render_s": None, "metrics_s": None}
+            if sample.trajectory is None or sample.image is None:
+                what = "trajectory" if sample.trajectory is None else "scan"
+                res = failed_result(timings, "load", ValueError(f"the sample has no recorded {what}"), sample.meta)
+            else:
+                try:
+                    t0 = time.perf_counter()
+                    ink = np.asarray(m.render(sample.trajectory, sample.canvas), np.float32)
+                    timings["render_s"] = time.perf_counter() - t0
+                    inks[m.name] = ink
+                    t0 = time.perf_counter()
+                    metrics, errors = score_prediction(sample, None, ink, m.output, m.protocol, None)
+                    timings["metrics_s"] = time.perf_counter() - t0
+                    pf = files[m.name].with_suffix(".predictions") / f"{safe_name(sid)}.npz"
+                    pf.parent.mkdir(parents=True, exist_ok=True)
+                    save_prediction(pf, sample.trajectory, ink, sample.image)
+                    res = {"metrics": metrics, "metric_errors": errors, "timings": timings, "failure": None,
+                           "prediction": os.path.relpath(pf, out_dir), "sample_meta": sample.meta}
+                except Exception as e:  # a model failing on one sample is a failed row, never a lost one
+                    res = failed_result(timings, "render", e, sample.meta)
+            append_row(files[m.name], dict(bases[m.name], sample_id=sid, **res))
+        log(f"[{k + 1}/{len(ids)}] {sid} ({time.perf_counter() - t_start:.0f} s)")
+    rows = {}
+    for m in models:
+        key = tuple(bases[m.name].get(k) for k in ("method", "dataset", "split", "protocol", "calibration"))
+        rows[m.name] = [r for r in read_rows(files[m.name])
+                        if tuple(r.get(k) for k in ("method", "dataset", "split", "protocol", "calibration")) == key]
+    if "surrogate" in rows and "particle" in rows:
+        # Surrogate vs its teacher on the same trajectory, from the saved inks of both runs.
+        saved = {name: {r["sample_id"]: r["prediction"] for r in rows[name] if r.get("prediction") and not r.get("failure")}
+                 for name in ("surrogate", "particle")}
+        for sid in ids:
+            if sid in saved["surrogate"] and sid in saved["particle"]:
+                a = load_saved_prediction(out_dir / saved["surrogate"][sid])[1]
+                b = load_saved_prediction(out_dir / saved["particle"][sid])[1]
+                if a is not None and b is not None:
+                    pairs.append({"sample_id": sid, "iou": iou(a, b), "cldice": cldice(a, b)})
+    return {"rows": rows, "pairs": pairs, "dataset": source.dataset, "split": source.split, "n": len(ids),
+            "files": {k: str(v) for k, v in files.items()}}
+
+
+def fidelity_summary(result: dict[str, Any]) -> dict[str, Any]:
+    """Means per model and the surrogate's drops from :func:`run_table1`'s result.
+
+    Returns {"mean": {model: {metric: mean over samples with a value}}, "miou_drop",
+    "cldice_drop" (particle minus surrogate, both against the scans; None without both
+    models), "sur_vs_particle": {"iou", "cldice", "n"} (means over the pairs rendered in
+    this run; None when none)}.
+    """
+    mean: dict[str, dict[str, float]] = {}
+    for name, rows in result["rows"].items():
+        vals: dict[str, list[float]] = {}
+        for r in rows:
+            for k, v in (r.get("metrics") or {}).items():
+                if v is not None:
+                    vals.setdefault(k, []).append(float(v))
+        mean[name] = {k: float(np.mean(v)) for k, v in vals.items()}
+        mean[name]["n"] = float(len(rows))
+    out: dict[str, Any] = {"mean": mean, "miou_drop": None, "cldice_drop": None, "sur_vs_particle": None}
+    if "particle" in mean and "surrogate" in mean and "iou" in mean["particle"] and "iou" in mean["surrogate"]:
+        out["miou_drop"] = mean["particle"]["iou"] - mean["surrogate"]["iou"]
+        out["cldice_drop"] = mean["particle"]["cldice"] - mean["surrogate"]["cldice"]
+    if result["pairs"]:
+        out["sur_vs_particle"] = {"iou": float(np.mean([p["iou"] for p in result["pairs"]])),
+                                  "cldice": float(np.mean([p["cldice"] for p in result["pairs"]])),
+                                  "n": len(result["pairs"])}
+    return out

@@ -1,0 +1,70 @@
+"""The paper's Table I on a split (default ``collected``): Centerline, Particle simulator and
+Neural surrogate + differentiable renderer, driven by the recorded trajectories and compared
+with the scans by every registered image metric (mIoU, clDice, PSNR; Enc where registered).
+
+Writes one JSONL of result rows per model (protocol ``forward``, method = the model) to
+``--out`` (default ``leaderboard/results``), so ``callibench leaderboard`` renders Table I;
+prints the table, the surrogate's drops against its teacher and its ink IoU / clDice against
+the particle simulator's; ``--summary`` also writes those numbers as JSON.
+
+    .venv/bin/python scripts/table1_forward_models.py --data ROOT [--split collected]
+        [--checkpoint callibench/assets/surrogate/small] [--out leaderboard/results] [--limit N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run Table I; returns 0."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=None, help="dataset root (default: the built-in data root)")
+    ap.add_argument("--split", default="collected")
+    ap.add_argument("--checkpoint", type=Path, default=REPO / "callibench/assets/surrogate/small")
+    ap.add_argument("--out", type=Path, default=REPO / "leaderboard/results", help="folder of the result rows")
+    ap.add_argument("--models", default="centerline,particle,surrogate", help="comma-separated forward models")
+    ap.add_argument("--seed", type=int, default=0, help="particle simulator seed")
+    ap.add_argument("--limit", type=int, default=None, help="first N samples of the split only")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--summary", type=Path, default=None, help="also write the means and drops as JSON here")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    from callibench.evaluate import default_data_root
+    from callibench.forward.table1 import fidelity_summary, make_models, run_table1
+    from callibench.leaderboard import summarize, to_markdown
+    from callibench.metrics import METRICS
+
+    root = args.data if args.data is not None else default_data_root()
+    models = make_models(args.checkpoint, seed=args.seed, names=[m.strip() for m in args.models.split(",") if m.strip()])
+    if "enc" not in METRICS:
+        print("note: no 'enc' metric is registered in callibench.metrics; Table I has no Enc column", file=sys.stderr)
+    res = run_table1(root, models, args.out, split=args.split, seed=args.seed, limit=args.limit,
+                     log=lambda s: print(s, file=sys.stderr, flush=True))
+    rows = [r for rs in res["rows"].values() for r in rs]
+    print(to_markdown(summarize(rows)))
+    summ = fidelity_summary(res)
+    summ.update({"dataset": res["dataset"], "split": res["split"], "n": res["n"], "files": res["files"]})
+    if summ["miou_drop"] is not None:
+        print(f"surrogate vs particle simulator, both against the scans: mIoU drop {summ['miou_drop']:+.4f}, "
+              f"clDice drop {summ['cldice_drop']:+.4f} (paper: 0.0054 / 0.0095)")
+    if summ["sur_vs_particle"] is not None:
+        sp = summ["sur_vs_particle"]
+        print(f"surrogate ink vs particle ink on the same trajectories: IoU {sp['iou']:.4f}, clDice {sp['cldice']:.4f} "
+              f"(n={sp['n']})")
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summ, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
