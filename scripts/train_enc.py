@@ -92,10 +92,9 @@ def _instance(args: tuple[str, str, int, int, list[int], int]) -> np.ndarray | N
     return np.stack(small).astype(np.float16)
 
 
-def build_pool(cfg: dict, data_root: Path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The training pool: views (N, V + 1, S, S) float16 coverage, char ids (N,), and metadata."""
-    from tqdm import tqdm
-
+def select_chars(cfg: dict) -> tuple[list[str], set[str]]:
+    """The training characters (GB2312 level 1 of the stroke data minus every test-set
+    character, ``pool.n_chars`` of them in a seeded order) and the excluded test characters."""
     from callibench.data.fontdata.sets import candidate_chars, test_characters
 
     excluded = test_characters()
@@ -104,13 +103,22 @@ def build_pool(cfg: dict, data_root: Path) -> tuple[np.ndarray, np.ndarray, dict
     cands = [c for c in candidate_chars() if c not in excluded]
     rng = np.random.default_rng(cfg["seed"])
     chars = [cands[i] for i in rng.permutation(len(cands))[: cfg["pool"]["n_chars"]]]
-    assert not set(chars) & excluded
+    if set(chars) & excluded:
+        raise AssertionError("a test character entered the training pool")
+    return chars, excluded
+
+
+def build_pool(cfg: dict, data_root: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The training pool: views (N, V + 1, S, S) float16 coverage, char ids (N,), and metadata."""
+    from tqdm import tqdm
+
+    chars, excluded = select_chars(cfg)
     p = cfg["pool"]
     key = hashlib.sha256(json.dumps([cfg["seed"], p, cfg["model"]["image_px"], chars], sort_keys=True).encode()).hexdigest()[:16]
     cache = data_root / "enc-pool" / f"pool-{key}.npz"
     meta = {"n_chars": len(chars), "excluded_test_chars": len(excluded),
             "excluded_sha256": hashlib.sha256("".join(sorted(excluded)).encode()).hexdigest(),
-            "sources": p["sources"], "pool_key": key}
+            "sources": p["sources"], "pool_key": key, "chars": "".join(chars)}
     if cache.is_file():
         z = np.load(cache)
         print(f"pool: cached {cache}")

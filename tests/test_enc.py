@@ -147,3 +147,12 @@ def test_ranking_on_a_handful_of_test_characters(font_data: Path, script: str) -
     for case in ("shift", "erode", "other"):
         frac = np.mean([c.passes[case] for c in cases])
         assert frac >= 0.75, f"{script}: correct render ranked above {case} for only {frac:.0%} of {len(cases)} characters"
+
+
+def test_training_characters_exclude_the_test_characters(font_data: Path) -> None:
+    from callibench.data.fontdata import test_characters
+
+    pool = encoder.encoder_config()["pool"]
+    train_chars = set(pool["chars"])
+    assert len(train_chars) == pool["n_chars"] > 0
+    assert not train_chars & test_characters(font_data)
