@@ -152,8 +152,17 @@ def embed(images: np.ndarray | list[np.ndarray], *, batch: int = 256) -> np.ndar
     x = np.stack([preprocess(check_image(f"images[{i}]", im), s) for i, im in enumerate(seq)])[:, None]
     out = []
     with _lock, torch.inference_mode():
-        for k in range(0, len(x), batch):
-            out.append(model(torch.from_numpy(x[k : k + batch])).double().numpy())
+        # A forward pass of this small model is a few ms on one thread; on a busy machine
+        # more intra-op threads only contend (measured ~400 ms with 2 threads vs 7 ms with 1),
+        # so single images run on one thread, and the caller's setting is restored.
+        threads = torch.get_num_threads()
+        if len(x) <= 8:
+            torch.set_num_threads(1)
+        try:
+            for k in range(0, len(x), batch):
+                out.append(model(torch.from_numpy(x[k : k + batch])).double().numpy())
+        finally:
+            torch.set_num_threads(threads)
     z = np.concatenate(out) if out else np.zeros((0, model.config.embed_dim))
     z = z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
     return z[0] if single else z
