@@ -92,6 +92,14 @@ def main() -> None:
         target = render_states(*[model(pos_all, quat_all)[k] for k in ("c", "mu", "sigma", "F")], canvas)
     target = (target > 0.5).float().roll(3, dims=-1)  # some ink image to fit against
 
+    # One untimed call of each surrogate path first: lazy imports and allocator warm-up.
+    with torch.no_grad():
+        o = model(pos_all[:1], quat_all[:1])
+        render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas)
+    p0 = pos_all[:1].clone().requires_grad_()
+    o = model(p0, quat_all[:1])
+    image_loss(render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas), target[:1])["loss"].backward()
+
     rows = {}
     for B in (args.batch, 1):
         sl = slice(0, B)

@@ -51,6 +51,41 @@ def test_polygon_sdf_square():
     np.testing.assert_allclose(d2, d, atol=1e-9)
 
 
+def _sdf_full_min(poly: torch.Tensor, qx: torch.Tensor, qy: torch.Tensor) -> torch.Tensor:
+    """Unsigned distance differentiated through the min over all segments (the reference)."""
+    ax, ay = poly[..., 0][:, None, :], poly[..., 1][:, None, :]
+    bx, by = torch.roll(ax, -1, dims=-1), torch.roll(ay, -1, dims=-1)
+    ex, ey = bx - ax, by - ay
+    wx, wy = qx[..., None] - ax, qy[..., None] - ay
+    t = ((wx * ex + wy * ey) / (ex * ex + ey * ey)).clamp(0.0, 1.0)
+    return torch.sqrt(((wx - t * ex) ** 2 + (wy - t * ey) ** 2).amin(dim=-1))
+
+
+def test_polygon_sdf_nearest_segment_gradient_equals_full_min():
+    rng = np.random.default_rng(7)
+    poly = torch.tensor(_star(5.0, 5.0, 2.0, n=24, amp=0.3)[None], requires_grad=True)
+    q = torch.tensor(rng.uniform(1.0, 9.0, (2, 1, 50)), requires_grad=True)
+    ours = polygon_sdf(poly, q[0], q[1])
+    ref = _sdf_full_min(poly, q[0], q[1])
+    np.testing.assert_allclose(ours.abs().detach().numpy(), ref.detach().numpy(), atol=1e-12)
+    w = torch.tensor(rng.normal(size=(1, 50)))
+    g_ours = torch.autograd.grad((ours.abs() * w).sum(), (poly, q))
+    g_ref = torch.autograd.grad((ref * w).sum(), (poly, q))
+    for a, b in zip(g_ours, g_ref):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-10)
+
+
+def test_contour_stride_uses_every_kth_point():
+    cv = Canvas(20.0, 32)
+    poly = torch.tensor(_star(10.0, 10.0, 4.0, n=128, amp=0.0))[None, None]
+    gate = torch.ones(1, 1, dtype=torch.float64)
+    full = render_contours(poly, gate, cv)
+    half = render_contours(poly, gate, cv, RasterSettings(contour_stride=2))
+    assert float((full - half).abs().max()) < 0.05  # a circle: 64 chords are within 0.005 r of it
+    with pytest.raises(ValueError, match="contour_stride"):
+        render_contours(poly, gate, cv, RasterSettings(contour_stride=3))
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_matches_opencv_rasterisation(seed):
     from callibench.sim import polygon_coverage

@@ -12,7 +12,9 @@ saturating coverage, eq. (5):
 
 The SDF is the minimum distance from the pixel centre to the polygon's 128 segments, signed
 by the crossing number (even-odd rule); it is differentiable with respect to the points
-(the sign is piecewise constant). Pixel centres follow :class:`callibench.canvas.Canvas`
+(the sign is piecewise constant). The search for the nearest segment runs without autograd
+and only the nearest segment's distance is differentiated (:func:`polygon_sdf`), which is
+the same gradient at a fraction of the backward cost. Pixel centres follow :class:`callibench.canvas.Canvas`
 ((u + 0.5, v + 0.5), v running down). Distances are computed in pixels and ``eps`` is
 converted from mm, so alpha is the same function of the mm geometry.
 
@@ -20,11 +22,12 @@ Memory and cost. Each frame is evaluated only on a window of pixels around its b
 widened by ``margin`` x eps on each side: outside it alpha <= sigmoid(-margin) (6e-6 for the
 default margin 12), which is dropped. Frames are sorted by window size and processed in
 chunks of at most ``chunk_elems`` (pixel, segment) pairs; a chunk keeps about 8 float
-tensors of that many elements alive, so the peak working memory is about
-32 bytes x ``chunk_elems`` (64 MiB for the default 2**21) plus the (B, H, W) canvas, for any
-number of frames. With gradients enabled each chunk runs under activation checkpointing,
-so backward stores only the chunk's inputs and its (n, h, w) output window (for 384
-frames of 30 x 30 px windows that is 1.4 MB per trajectory) and recomputes the SDF.
+tensors of that many elements alive, so the peak working memory of the segment search is
+about 32 bytes x ``chunk_elems`` (64 MiB for the default 2**21) plus the (B, H, W) canvas,
+for any number of frames. With gradients, backward keeps per chunk only (n, h, w)-sized
+tensors of the nearest segment (about 15 floats per window pixel: for 384 frames of
+30 x 30 px windows about 20 MB per trajectory); ``checkpoint=True`` recomputes them
+instead, keeping only the chunk's inputs and output window (1.4 MB per trajectory).
 Frames whose gate is below ``gate_min`` (default 1e-4) are skipped: their contribution to
 the log-transmittance is at most -log(1 - gate_min) ~ 1e-4 per pixel.
 """
@@ -72,7 +75,13 @@ class RasterSettings:
         margin: window half-margin around each footprint's bounding box, in units of eps.
         chunk_elems: (pixel, segment) pairs evaluated at once; peak memory ~ 32 B x chunk_elems.
         full_canvas: evaluate every frame on the whole canvas (the unwindowed reference; slow).
-        checkpoint: recompute chunks in backward instead of storing their intermediates.
+        checkpoint: recompute chunks in backward instead of storing their intermediates
+            (off by default: :func:`polygon_sdf` already keeps only (n, Q) tensors for
+            backward, and recomputing the (n, Q, P) search costs about a second forward).
+        contour_stride: use every k-th contour point as the polygon (1 = all 128): k times
+            fewer segments, but 64 points sample the 16th harmonic at only 4 points per
+            period, so chords cut its corners (measured at k = 2 on surrogate footprints:
+            per-pixel coverage off by up to 0.25, ink IoU 0.992 against k = 1).
     """
 
     eps_mm: float | None = None
@@ -81,7 +90,8 @@ class RasterSettings:
     margin: float = 12.0
     chunk_elems: int = 2**21
     full_canvas: bool = False
-    checkpoint: bool = True
+    checkpoint: bool = False
+    contour_stride: int = 1
 
 
 def _fourier_basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,24 +136,40 @@ def polygon_sdf(poly: torch.Tensor, qx: torch.Tensor, qy: torch.Tensor) -> torch
         (n, Q) signed distance: min over segments of the point-segment distance, positive
         where the crossing number (even-odd rule) is odd. Differentiable w.r.t. ``poly``
         and the queries except exactly on the boundary.
+
+    Cost. The search over the P segments (which segment is nearest, and the crossing
+    number) runs without autograd on (n, Q, P) tensors; the distance is then recomputed
+    with autograd for the nearest segment only, on (n, Q) tensors. The gradient of a
+    minimum is the gradient of its minimiser, so this is the same function and the same
+    gradient as differentiating through the full min (up to ties, a set of measure zero),
+    while backward touches 1/P of the elements and stores no (n, Q, P) intermediates.
     """
-    ax, ay = poly[..., 0][:, None, :], poly[..., 1][:, None, :]  # (n, 1, P)
+    ax, ay = poly[..., 0], poly[..., 1]  # (n, P)
     bx, by = torch.roll(ax, -1, dims=-1), torch.roll(ay, -1, dims=-1)
-    ex, ey = bx - ax, by - ay
-    px, py = qx[..., None], qy[..., None]  # (n, Q, 1)
-    wx, wy = px - ax, py - ay  # (n, Q, P)
-    ee = (ex * ex + ey * ey).clamp_min(1e-20)
-    t = ((wx * ex + wy * ey) / ee).clamp(0.0, 1.0)
-    dx, dy = wx - t * ex, wy - t * ey
-    d2 = (dx * dx + dy * dy).amin(dim=-1)
-    # sqrt'(0) is infinite; the floor only matters for a query exactly on a vertex.
-    dist = torch.sqrt(d2 + 1e-18)
     with torch.no_grad():
-        straddle = (ay > py) != (by > py)
+        Ax, Ay, Bx, By = ax[:, None, :], ay[:, None, :], bx[:, None, :], by[:, None, :]  # (n, 1, P)
+        ex, ey = Bx - Ax, By - Ay
+        px, py = qx.detach()[..., None], qy.detach()[..., None]  # (n, Q, 1)
+        wx, wy = px - Ax, py - Ay  # (n, Q, P)
+        inv_ee = 1.0 / (ex * ex + ey * ey).clamp_min(1e-20)
+        t = ((wx * ex).addcmul_(wy, ey).mul_(inv_ee)).clamp_(0.0, 1.0)
+        dx = wx.addcmul_(t, ex, value=-1.0)
+        dy = wy.addcmul_(t, ey, value=-1.0)
+        nearest = (dx.mul_(dx).addcmul_(dy, dy)).argmin(dim=-1)  # (n, Q)
+        straddle = (Ay > py) != (By > py)
         safe_ey = torch.where(ey == 0, torch.ones_like(ey), ey)
-        x_cross = ax + (py - ay) * ex / safe_ey
+        x_cross = Ax + (py - Ay) * ex / safe_ey
         crossings = (straddle & (px < x_cross)).sum(dim=-1)
-        sign = 1.0 - 2.0 * (crossings % 2 == 0).to(dist.dtype)
+        sign = 1.0 - 2.0 * (crossings % 2 == 0).to(poly.dtype)
+    # The nearest segment of each query, with autograd: (n, Q) tensors only.
+    sx, sy = ax.gather(1, nearest), ay.gather(1, nearest)
+    fx, fy = bx.gather(1, nearest) - sx, by.gather(1, nearest) - sy
+    vx, vy = qx - sx, qy - sy
+    ee = (fx * fx + fy * fy).clamp_min(1e-20)
+    tt = ((vx * fx + vy * fy) / ee).clamp(0.0, 1.0)
+    gx, gy = vx - tt * fx, vy - tt * fy
+    # sqrt'(0) is infinite; the floor only matters for a query exactly on a vertex.
+    dist = torch.sqrt(gx * gx + gy * gy + 1e-18)
     return sign * dist
 
 
@@ -198,6 +224,10 @@ def render_contours(
     # mm -> continuous pixel coordinates (u, v): u = x s, v = (size - y) s.
     u = contours[..., 0] * s
     v = (canvas.size_mm - contours[..., 1]) * s
+    if settings.contour_stride < 1 or P % settings.contour_stride:
+        raise ValueError(f"contour_stride must be >= 1 and divide the {P} contour points, got {settings.contour_stride}")
+    u, v = u[..., :: settings.contour_stride], v[..., :: settings.contour_stride]
+    P = P // settings.contour_stride
     poly = torch.stack([u, v], dim=-1).reshape(B * T, P, 2)
     g = gate.reshape(B * T)
 
