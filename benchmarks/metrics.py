@@ -98,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     row("cldice", img, lambda: METRICS["cldice"](pred_im, ref_im),
         "2x skimage skeletonize (its floor)",
         lambda: (skeletonize(pred_im >= 0.5), skeletonize(ref_im >= 0.5)))
+    if "enc" in METRICS:
+        # Enc's floor is the ViT forward pass on the two 64 x 64 downsized images.
+        from callibench.metrics.enc import embed
+
+        row("enc", img, lambda: METRICS["enc"](pred_im, ref_im),
+            "ViT embed of both images (its floor)", lambda: embed(np.stack([pred_im, ref_im])))
 
     pred_t, ref_t = make_traj(1), make_traj(2)
     sys.setrecursionlimit(10000)

@@ -232,7 +232,7 @@ def test_registry_specs_are_consistent() -> None:
         assert spec.version
         d = spec.to_dict()
         assert d["name"] == name and d["version"] == spec.version
-    assert [s.name for s in metrics_of_kind("image")] == ["iou", "cldice", "psnr"]
+    assert [s.name for s in metrics_of_kind("image")] == ["iou", "cldice", "psnr", "enc"]
     assert METRICS["rmse"].to_dict()["range"] == [0.0, None]
     assert METRICS["orientation_mae"].optional and not METRICS["rmse"].optional
     with pytest.raises(ValueError, match="kind"):
