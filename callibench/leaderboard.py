@@ -320,8 +320,14 @@ def _present(gs: Sequence[GroupSummary], names: Iterable[str]) -> list[Column]:
     return [_metric_column(n) for n in names if n in METRICS and any(n in g.stats for g in gs)]
 
 
+def _synthetic_name(ds: str) -> str:
+    """What a synthetic dataset is called in tables: CalliTraj-synth for the generator's roots,
+    the plain demo set otherwise (never passed off as CalliTraj-synth or as real data)."""
+    return "CalliTraj-synth" if ds.startswith("callitraj-synth") else "synthetic demo set"
+
+
 def _data_label(ds: str, synthetic: bool) -> str:
-    return f"CalliTraj-synth (synthetic; dataset {ds})" if synthetic else ds
+    return f"{_synthetic_name(ds)} (synthetic; dataset {ds})" if synthetic else ds
 
 
 def _sort_lines(gs: Iterable[GroupSummary]) -> list[GroupSummary]:
@@ -365,7 +371,7 @@ def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
             groups, by_key = [], {}
             for ds, sp in keys:
                 syn = any(g.synthetic for g in t2 if (g.dataset, g.split) == (ds, sp))
-                groups.append((sp if sp in FONT_SPLITS else f"{sp} ({'CalliTraj-synth ' if syn else ''}{ds})", cols))
+                groups.append((sp if sp in FONT_SPLITS else f"{sp} ({_synthetic_name(ds) + ' ' if syn else ''}{ds})", cols))
             for g in t2:
                 by_key.setdefault(g.line_key, {})[(g.dataset, g.split)] = g
             lines = []
@@ -592,7 +598,8 @@ def plot_bars(summary: Sequence[GroupSummary], metric: str, path: str | Path) ->
             if g.is_reference:
                 b.set_hatch("//")
         ax.set_xticks(range(len(gs)), [g.label for g in gs], rotation=30, ha="right", fontsize=8)
-        ax.set_title(f"{'CalliTraj-synth ' if any(g.synthetic for g in gs) else ''}{sp}", fontsize=9)
+        syn = next((g.dataset for g in gs if g.synthetic), None)
+        ax.set_title(f"{_synthetic_name(syn) + ' (synthetic) ' if syn else ''}{sp}", fontsize=9)
         ax.set_ylabel(f"{metric}{' (' + spec.unit + ')' if spec.unit else ''} {'↑' if spec.higher_is_better else '↓'}")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)

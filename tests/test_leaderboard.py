@@ -14,7 +14,7 @@ LB = REPO / "leaderboard"
 
 def _row(sid, method="m1", protocol="m", iou=0.5, failure=None, ref=False):
     return {
-        "sample_id": sid, "method": method, "method_version": "1", "is_reference": ref, "dataset": "d",
+        "sample_id": sid, "method": method, "method_version": "1", "is_reference": ref, "dataset": "callitraj-synth-d",
         "dataset_hash": "h", "synthetic": True, "split": "collected", "protocol": protocol, "protocol_version": "1",
         "protocol_hash": "p", "calibration": None, "seed": 0, "metric_versions": {"iou": "1"},
         "metrics": {"iou": None if failure else iou, "rmse": None}, "failure": failure,
@@ -85,7 +85,7 @@ def test_paper_layouts_forward_ink_trajectory_robot():
     t1 = md[md.index("### Table I."):md.index("### Table II.")]
     assert "| centerline |" in t1 and "| particle |" in t1 and "| surrogate |" in t1 and "mIoU ↑" in t1
     t2 = md[md.index("### Table II."):md.index("### Table III.")]
-    assert "regular: clDice ↑" in t2 and "collected (CalliTraj-synth d): PSNR (dB) ↑" in t2
+    assert "regular: clDice ↑" in t2 and "collected (CalliTraj-synth callitraj-synth-d): PSNR (dB) ↑" in t2
     assert "| m1/s | 3 (0) |" in t2
     t3 = md[md.index("### Table III."):md.index("### Table IV.")]
     assert "RMSE (mm) ↓" in t3 and "regular" not in t3
@@ -111,3 +111,11 @@ def test_committed_tables_are_current_with_the_committed_rows(tmp_path, monkeypa
     assert g["oracle/s"].stats["rmse"].mean == pytest.approx(0.0, abs=1e-9)
     assert g["oracle/s"].stats["orientation_mae"].mean == pytest.approx(0.0, abs=1e-6)
     assert {"skeleton/m", "skeleton/s", "skeleton/s (callirewrite)"} <= set(g)
+
+
+def test_demo_data_is_not_called_callitraj_synth():
+    rows = [_row(f"s{i}", iou=0.5) for i in range(3)]
+    for r in rows:
+        r["dataset"] = "callibench-demo"
+    md = render_tables(summarize(rows, n_boot=50), "md")
+    assert "synthetic demo set (synthetic; dataset callibench-demo)" in md and "CalliTraj-synth" not in md
