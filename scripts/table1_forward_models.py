@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     from callibench.evaluate import default_data_root
+    from callibench.forward.stage1 import data_description
     from callibench.forward.table1 import fidelity_summary, make_models, run_table1
     from callibench.leaderboard import summarize, to_markdown
     from callibench.metrics import METRICS
@@ -52,7 +54,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for rs in res["rows"].values() for r in rs]
     print(to_markdown(summarize(rows)))
     summ = fidelity_summary(res)
-    summ.update({"dataset": res["dataset"], "split": res["split"], "n": res["n"], "files": res["files"]})
+    files = {k: os.path.relpath(v, REPO) if Path(v).resolve().is_relative_to(REPO) else v for k, v in res["files"].items()}
+    summ.update({"dataset": res["dataset"], "split": res["split"], "n": res["n"], "files": files,
+                 "data": data_description(root), "pairs": res["pairs"],
+                 "command": "scripts/table1_forward_models.py " + " ".join(a if not Path(a).is_absolute() else "PATH"
+                                                                           for a in (argv if argv is not None else sys.argv[1:]))})
     if summ["miou_drop"] is not None:
         print(f"surrogate vs particle simulator, both against the scans: mIoU drop {summ['miou_drop']:+.4f}, "
               f"clDice drop {summ['cldice_drop']:+.4f} (paper: 0.0054 / 0.0095)")

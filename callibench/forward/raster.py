@@ -151,16 +151,18 @@ def polygon_sdf(poly: torch.Tensor, qx: torch.Tensor, qy: torch.Tensor) -> torch
         ex, ey = Bx - Ax, By - Ay
         px, py = qx.detach()[..., None], qy.detach()[..., None]  # (n, Q, 1)
         wx, wy = px - Ax, py - Ay  # (n, Q, P)
+        # Crossing number of the ray to +x: a segment straddling the query's row is crossed
+        # right of the query when x_cross - px = -(w x e) / ey > 0, i.e. (w x e) ey < 0
+        # (no division; straddling implies ey != 0).
+        straddle = (Ay > py) != (By > py)
+        right = (wx * ey).addcmul_(wy, ex, value=-1.0).mul_(ey) < 0
+        crossings = (straddle & right).sum(dim=-1)
+        sign = 1.0 - 2.0 * (crossings % 2 == 0).to(poly.dtype)
         inv_ee = 1.0 / (ex * ex + ey * ey).clamp_min(1e-20)
         t = ((wx * ex).addcmul_(wy, ey).mul_(inv_ee)).clamp_(0.0, 1.0)
         dx = wx.addcmul_(t, ex, value=-1.0)
         dy = wy.addcmul_(t, ey, value=-1.0)
         nearest = (dx.mul_(dx).addcmul_(dy, dy)).argmin(dim=-1)  # (n, Q)
-        straddle = (Ay > py) != (By > py)
-        safe_ey = torch.where(ey == 0, torch.ones_like(ey), ey)
-        x_cross = Ax + (py - Ay) * ex / safe_ey
-        crossings = (straddle & (px < x_cross)).sum(dim=-1)
-        sign = 1.0 - 2.0 * (crossings % 2 == 0).to(poly.dtype)
     # The nearest segment of each query, with autograd: (n, Q) tensors only.
     sx, sy = ax.gather(1, nearest), ay.gather(1, nearest)
     fx, fy = bx.gather(1, nearest) - sx, by.gather(1, nearest) - sy
