@@ -690,6 +690,40 @@ def row_base(method: Any, source: "SplitSource", protocol: Any, *, calibration_n
     }
 
 
+class StageFailure(Exception):
+    """A sample failed at ``stage`` ("load" or "predict") with ``error``; ``sample_meta`` is what
+    was known of the sample by then (empty if it could not be loaded)."""
+
+    def __init__(self, stage: str, error: BaseException, sample_meta: dict[str, Any]) -> None:
+        super().__init__(f"{stage}: {type(error).__name__}: {error}")
+        self.stage, self.error, self.sample_meta = stage, error, sample_meta
+
+
+def load_and_predict(method: Any, source: "SplitSource", sid: str, uses_ref: bool,
+                     timings: dict[str, Any]) -> tuple["EvalSample", Any]:
+    """Load sample ``sid`` and run the method on its ink; the shared first half of every row.
+
+    Sets ``timings["predict_s"]`` (s). A reference method gets ``reference=sample``. Raises
+    :class:`StageFailure` for a sample without ink, a method that raises, or a prediction
+    that :func:`~callibench.methods.check_prediction` rejects.
+    """
+    try:
+        sample = source.load(sid)
+        if sample.image is None:
+            raise ValueError("the sample has no ink image to predict from")
+    except Exception as e:
+        raise StageFailure("load", e, {}) from e
+    try:
+        t0 = time.perf_counter()
+        kw = {"reference": sample} if uses_ref else {}
+        pred = method.predict(sample.image, sample.canvas, sample_id=sid, **kw)
+        timings["predict_s"] = time.perf_counter() - t0
+        check_prediction(pred, method.output)
+    except Exception as e:
+        raise StageFailure("predict", e, sample.meta) from e
+    return sample, pred
+
+
 def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol, calibration: Any,
                   uses_ref: bool, seed: int, pred_dir: Path, base_dir: Path) -> dict[str, Any]:
     timings = {"predict_s": None, "render_s": None, "metrics_s": None}
@@ -698,20 +732,10 @@ def _evaluate_one(method: Any, source: SplitSource, sid: str, protocol: Protocol
     sample_meta: dict[str, Any] = {}
     prediction_file = None
     try:
-        sample = source.load(sid)
-        sample_meta = sample.meta
-        if sample.image is None:
-            raise ValueError("the sample has no ink image to predict from")
-    except Exception as e:
-        return failed_result(timings, "load", e, sample_meta)
-    try:
-        t0 = time.perf_counter()
-        kw = {"reference": sample} if uses_ref else {}
-        pred = method.predict(sample.image, sample.canvas, sample_id=sid, **kw)
-        timings["predict_s"] = time.perf_counter() - t0
-        check_prediction(pred, method.output)
-    except Exception as e:
-        return failed_result(timings, "predict", e, sample_meta)
+        sample, pred = load_and_predict(method, source, sid, uses_ref, timings)
+    except StageFailure as f:
+        return failed_result(timings, f.stage, f.error, f.sample_meta)
+    sample_meta = sample.meta
     try:
         t0 = time.perf_counter()
         rendered = render(pred, protocol, sample.canvas, seed=seed, calibration=calibration)

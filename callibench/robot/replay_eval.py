@@ -60,9 +60,10 @@ import numpy as np
 from ..atomic import atomic_write_text
 from ..evaluate import (
     RUN_KEY,
-    EvalSample,
     SplitSource,
+    StageFailure,
     failed_result,
+    load_and_predict,
     row_base,
     safe_name,
     score_prediction,
@@ -71,7 +72,6 @@ from ..evaluate import (
     result_filename,
     save_prediction,
 )
-from ..methods import check_prediction
 from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, render
 from ..trajectory import Trajectory
 from .execute import ExecParams, ReplayResult, replay
@@ -324,20 +324,11 @@ def _replay_one(method: Any, source: SplitSource, sid: str, protocol: RobotProto
         return res
 
     try:
-        sample: EvalSample = source.load(sid)
-        sample_meta = sample.meta
-        if sample.image is None:
-            raise ValueError("the sample has no ink image to predict from")
-    except Exception as e:
-        return failed("load", e)
-    try:
-        t0 = time.perf_counter()
-        kw = {"reference": sample} if uses_ref else {}
-        pred = method.predict(sample.image, sample.canvas, sample_id=sid, **kw)
-        timings["predict_s"] = time.perf_counter() - t0
-        check_prediction(pred, method.output)
-    except Exception as e:
-        return failed("predict", e)
+        sample, pred = load_and_predict(method, source, sid, uses_ref, timings)
+    except StageFailure as f:
+        sample_meta.update(f.sample_meta)
+        return failed(f.stage, f.error)
+    sample_meta.update(sample.meta)
     try:
         t0 = time.perf_counter()
         target = pred if isinstance(pred, Trajectory) else centerline_to_trajectory(pred, protocol.render, calibration)
