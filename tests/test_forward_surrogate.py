@@ -126,6 +126,12 @@ def test_stage1_tiny_run_and_cache(tmp_path):
     cfg = dataclasses.replace(TINY, rate_hz=60.0)
     model, rows = train_surrogate(data, cfg, TrainSettings(epochs=2, batch_size=5), log=msgs.append)
     assert len(rows) == 2 and np.isfinite(rows[-1]["train_loss"])
+    # Continuing keeps the model (weights, config, normalisation) and trains it further.
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    again_model, again_rows = train_surrogate(data, TINY, TrainSettings(epochs=1, batch_size=5), init=model,
+                                              log=msgs.append)
+    assert again_model is model and again_model.config.rate_hz == 60.0 and np.isfinite(again_rows[-1]["train_loss"])
+    assert any(not torch.equal(before[k], v) for k, v in model.state_dict().items())
     save_trained(tmp_path / "ck", model, data, TrainSettings(epochs=2), rows)
     _, info = load_checkpoint(tmp_path / "ck")
     assert info["data_hash"] == data.meta["data_hash"] and info["brush"]["n_bristles"] == 40

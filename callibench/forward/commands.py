@@ -36,6 +36,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--cache-dir", type=Path, default=None,
                    help="teacher-state cache folder (default ROOT/cache/surrogate); sequences are cached one file each")
+    p.add_argument("--init", type=Path, default=None,
+                   help="continue from this checkpoint folder (its config and normalisation; --config is then ignored)")
     p.add_argument("--data-note", default="", help="a note on the data recorded in the checkpoint (e.g. how the root was made)")
     p.add_argument("--val-split", default="val", help="split whose teacher loss is logged every 10 epochs ('' to skip)")
     p.add_argument("--eval-split", default="collected", help="split for the ink fidelity report ('' to skip)")
@@ -54,6 +56,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts.append(f"--val-split '{args.val_split}'")
     if args.eval_split != "collected":
         parts.append(f"--eval-split '{args.eval_split}'")
+    if args.init is not None:
+        parts.append(f"--init {args.init}")
     if args.data_note:
         parts.append("--data-note NOTE")
     return " ".join(parts)
@@ -101,11 +105,22 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
     settings = TrainSettings(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
     log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
         f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")
-    model, rows = train_surrogate(data, config, settings, val=val, log=log)
+    init = init_info = None
+    if args.init is not None:
+        from .surrogate import load_checkpoint
+
+        init, init_cfg = load_checkpoint(args.init)
+        config = init.config
+        init_info = {"command": init_cfg.get("command"), "train": init_cfg.get("train"),
+                     "data_hash": init_cfg.get("data_hash"), "simulator_version": init_cfg.get("simulator_version")}
+        log(f"continuing from {args.init} (trained by: {init_info['command']})")
+    model, rows = train_surrogate(data, config, settings, val=val, init=init, log=log)
     desc = data_description(root)
     if args.data_note:
         desc["note"] = args.data_note
     extra: dict[str, Any] = {"data": desc, "command": _command_line(args)}
+    if init_info is not None:
+        extra["init"] = init_info
     if args.eval_split:
         rep = fidelity_report(model, str(root), args.eval_split, seed=args.seed)
         summary = {k: rep[k] for k in ("split", "n", "mean") if k in rep}

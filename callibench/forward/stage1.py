@@ -313,13 +313,23 @@ def train_surrogate(
     settings: TrainSettings = TrainSettings(),
     *,
     val: TeacherData | None = None,
+    init: ContactSurrogate | None = None,
     log: Callable[[str], None] = print,
 ) -> tuple[ContactSurrogate, list[dict[str, float]]]:
-    """Train S_psi on teacher sequences with eq. (4). Returns (model in eval mode, per-epoch log rows)."""
+    """Train S_psi on teacher sequences with eq. (4). Returns (model in eval mode, per-epoch log rows).
+
+    ``init``: continue from this model (its config and normalisation are kept; ``config`` is
+    ignored), e.g. a second, lower-learning-rate schedule after a first run.
+    """
     torch.manual_seed(settings.seed)
     mask = data.mask
-    norm = Normalization.fit(data.pos.astype(np.float64), mask)
-    model = ContactSurrogate(config, norm)
+    if init is not None:
+        model = init
+        for p in model.parameters():
+            p.requires_grad_(True)
+    else:
+        norm = Normalization.fit(data.pos.astype(np.float64), mask)
+        model = ContactSurrogate(config, norm)
     opt = torch.optim.AdamW(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     N = len(data.pos)
     steps_per_epoch = math.ceil(N / settings.batch_size)
