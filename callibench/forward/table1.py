@@ -7,8 +7,9 @@ each compared with the scans.
   measured on the default brush) gives for its press depth -z, by the /m drawing function
   (:func:`callibench.protocols.render_centerline`: capsules between consecutive points,
   radius linear along each, 1 px anti-aliased edge).
-* ``particle``: the particle simulator with the default :class:`~callibench.sim.BrushParams`
-  (:func:`callibench.sim.simulate`, its area-coverage ink).
+* ``particle``: the particle simulator with the default :class:`~callibench.sim.BrushParams`,
+  driven exactly as protocol /s drives a 6-DoF prediction (:func:`callibench.protocols.render`:
+  240 Hz with substeps), so that ``oracle`` under /s reproduces this row.
 * ``surrogate``: the neural contact surrogate S_psi + the differentiable soft renderer
   (:func:`callibench.forward.raster.render_states`, default settings).
 
@@ -176,8 +177,8 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
     Returns:
         The models, each with its protocol settings and version.
     """
-    from ..protocols import brush_hash, calibration_hash, render_centerline
-    from ..sim import BrushParams, simulate
+    from ..protocols import ProtocolS, brush_hash, calibration_hash, render, render_centerline
+    from ..sim import BrushParams
     from ..sim.calibration import width_map
     from .fidelity import surrogate_ink
     from .stage1 import simulator_version
@@ -207,11 +208,16 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
                                                         "calibration_hash": calibration_hash(cal), "edge_px": 1.0})
             models.append(ForwardModel("centerline", f"{TABLE1_VERSION}+cal.{calibration_hash(cal)}", prot, render_cl))
         elif n == "particle":
-            def render_sim(traj: Trajectory, canvas: Canvas) -> np.ndarray:
-                return simulate(traj.resample_time(rate), params, canvas, seed).ink.astype(np.float32)
+            # Rendered exactly as protocol /s renders a 6-DoF prediction (its rate, substeps, brush
+            # and seed), so the oracle's /s row on a split is this row, sample for sample.
+            s_proto = ProtocolS(brush=params)
 
-            prot = ForwardProtocol("particle", rate, {"brush_hash": brush_hash(params), "simulator_version": sim_v,
-                                                      "seed": int(seed)}, params)
+            def render_sim(traj: Trajectory, canvas: Canvas, s_proto: ProtocolS = s_proto) -> np.ndarray:
+                return render(traj, s_proto, canvas, seed=seed)
+
+            prot = ForwardProtocol("particle", s_proto.rate_hz,
+                                   {"brush_hash": brush_hash(params), "simulator_version": sim_v, "seed": int(seed),
+                                    "as_protocol": "s", "s_protocol_hash": s_proto.settings_hash()}, params)
             models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim))
         else:
             assert model is not None and cfg is not None
