@@ -133,6 +133,7 @@ class GroupSummary:
     n_expected: int = 0
     arm: str | None = None
     control_rate_hz: float | None = None
+    subset: str | None = None
     stats: dict[str, MetricStat] = field(default_factory=dict)
 
     @property
@@ -195,6 +196,14 @@ def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     return rows
 
 
+def _subset_statement(rows: list[dict[str, Any]]) -> str | None:
+    """How a robot run chose its samples (row["robot"]["subset"]), as one line for the caption."""
+    sub = _robot(rows[0]).get("subset") if rows and rows[0].get("protocol") == "robot" else None
+    if not isinstance(sub, dict):
+        return None
+    return f"subset {sub.get('name')}: {sub.get('rule')} ({sub.get('size')} of {sub.get('split_size')})"
+
+
 def _robot(r: dict[str, Any]) -> dict[str, Any]:
     v = r.get("robot")
     return v if isinstance(v, dict) else {}
@@ -249,6 +258,7 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
             method_version=str(g[0].get("method_version")), protocol_version=str(g[0].get("protocol_version")),
             n=len(g), n_failed=sum(1 for r in g if r.get("failure")), n_expected=expected,
             arm=key[5], control_rate_hz=key[6],
+            subset=_subset_statement(g),
         )
         values: dict[str, list[float]] = {}
         for name in METRICS:
@@ -322,8 +332,11 @@ def _present(gs: Sequence[GroupSummary], names: Iterable[str]) -> list[Column]:
 
 def _synthetic_name(ds: str) -> str:
     """What a synthetic dataset is called in tables: CalliTraj-synth for the generator's roots,
-    the plain demo set otherwise (never passed off as CalliTraj-synth or as real data)."""
-    return "CalliTraj-synth" if ds.startswith("callitraj-synth") else "synthetic demo set"
+    the demo set and the synthetic (clerical) font set by their own names; never passed off as
+    CalliTraj-synth or as real data."""
+    if ds.startswith("callitraj-synth"):
+        return "CalliTraj-synth"
+    return "synthetic demo set" if ds == "callibench-demo" else "synthetic set"
 
 
 def _data_label(ds: str, synthetic: bool) -> str:
@@ -347,8 +360,10 @@ def _per_split_tables(name: str, title: str, gs: Sequence[GroupSummary], cols_of
             cols = [_metric_column(m) for m in ("iou", "cldice", "psnr")]
         lines = _sort_lines(lines)
         syn = any(g.synthetic for g in lines)
+        subsets = sorted({g.subset for g in lines if g.subset})
+        note = "".join(f"; {x}" for x in subsets)
         out.append(Table(name, f"{title}: {_data_label(ds, syn)}, split {sp}",
-                         f"{_data_label(ds, syn)}, split {sp}", [("", cols)],
+                         f"{_data_label(ds, syn)}, split {sp}{note}", [("", cols)],
                          [(g.label, g.is_reference, [g]) for g in lines]))
     return out
 

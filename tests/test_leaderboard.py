@@ -119,3 +119,7 @@ def test_demo_data_is_not_called_callitraj_synth():
         r["dataset"] = "callibench-demo"
     md = render_tables(summarize(rows, n_boot=50), "md")
     assert "synthetic demo set (synthetic; dataset callibench-demo)" in md and "CalliTraj-synth" not in md
+    for r in rows:
+        r["dataset"] = "fonts"
+    md = render_tables(summarize(rows, n_boot=50), "md")
+    assert "synthetic set (synthetic; dataset fonts)" in md and "CalliTraj-synth" not in md
