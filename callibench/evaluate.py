@@ -51,6 +51,7 @@ from .canvas import DEFAULT_CANVAS, Canvas
 from .methods import check_prediction
 from .protocols import Protocol, ProtocolS, brush_hash, calibration_hash, centerline_to_trajectory, load_calibration, render
 from .trajectory import Centerline, Trajectory
+from .hashing import json_hash
 
 __all__ = [
     "ROW_SCHEMA",
@@ -559,13 +560,9 @@ def score_prediction(sample: EvalSample, pred: Any, rendered: np.ndarray | None,
     return values, errors
 
 
-def _json_hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
-
-
 def ids_hash(ids: Iterable[str]) -> str:
     """16-hex-digit hash of a set of sample ids (sorted, order-free): a run's coverage check."""
-    return _json_hash(sorted(ids))
+    return json_hash(sorted(ids))
 
 
 def _encoder_version() -> str | None:
@@ -680,7 +677,7 @@ def row_base(method: Any, source: "SplitSource", protocol: Any, *, calibration_n
         "seed": int(seed),
         "callibench_version": __version__,
         "metric_versions": metric_versions,
-        "metric_suite_hash": _json_hash(metric_versions),
+        "metric_suite_hash": json_hash(metric_versions),
         "encoder_version": _encoder_version(),
         "brush_hash": brush_hash(brush) if brush is not None else None,
         "shard": [int(shard[0]), int(shard[1])],

@@ -28,7 +28,6 @@ and the drops mean(particle vs scan) - mean(surrogate vs scan).
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ import numpy as np
 
 from ..canvas import Canvas
 from ..trajectory import Centerline, Trajectory
+from ..hashing import json_hash
 
 __all__ = [
     "FORWARD_MODELS",
@@ -53,10 +53,6 @@ __all__ = [
 
 FORWARD_MODELS: tuple[str, ...] = ("centerline", "particle", "surrogate")
 TABLE1_VERSION = "1"
-
-
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -85,7 +81,7 @@ class ForwardProtocol:
 
     def settings_hash(self) -> str:
         """16-hex-digit hash of :meth:`to_dict`."""
-        return _hash(self.to_dict())
+        return json_hash(self.to_dict())
 
 
 @dataclass

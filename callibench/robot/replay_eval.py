@@ -47,7 +47,6 @@ rows of other robot settings into the same file.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -77,6 +76,7 @@ from ..trajectory import Trajectory
 from .execute import ExecParams, ReplayResult, replay
 from .ik import IKParams
 from .scene import BrushTool, Placement, Scene, build_scene
+from ..hashing import json_hash
 
 __all__ = [
     "ROBOT_PROTOCOL",
@@ -111,10 +111,6 @@ ROBOT_FIELDS: tuple[str, ...] = (
     "physics_rate_hz",
     "subset",
 )
-
-
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -170,7 +166,7 @@ class RobotProtocol:
 
     def settings_hash(self) -> str:
         """16-hex-digit hash of :meth:`to_dict`."""
-        return _hash(self.to_dict())
+        return json_hash(self.to_dict())
 
     def build_scene(self) -> Scene:
         """Compile the MuJoCo scene of these settings (arm, tool, paper)."""

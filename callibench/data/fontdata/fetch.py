@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Iterable
 
+from ...hashing import file_sha256
+
 __all__ = [
     "PackagePin",
     "PINS",
@@ -146,14 +148,6 @@ def sha512_integrity(path: Path) -> str:
     return "sha512-" + base64.b64encode(h.digest()).decode("ascii")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _member_relpath(name: str) -> PurePosixPath | None:
     """The path a tar member lands at, "package/" stripped; None for the top folder itself.
 
@@ -239,7 +233,7 @@ def _manifest_ok(pkg: Path, pin: PackagePin, *, full: bool) -> bool:
                 return False
         except OSError:
             return False
-        if _sha256(p) != digest:
+        if file_sha256(p) != digest:
             return False
     return True
 

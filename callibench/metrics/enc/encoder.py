@@ -8,7 +8,6 @@ image is embedded, so importing the metric registry stays light.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 from functools import lru_cache
@@ -19,6 +18,7 @@ import cv2
 import numpy as np
 
 from .._validate import check_image, check_image_pair
+from ...hashing import file_sha256
 
 if TYPE_CHECKING:  # pragma: no cover
     from .model import ViT
@@ -78,14 +78,6 @@ def encoder_version() -> str:
     return f"{DEFINITION_VERSION}+{cfg['name']}.{str(cfg['weights_sha256'])[:12]}"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 @lru_cache(maxsize=1)
 def load_encoder() -> "ViT":
     """The shipped encoder in eval mode (loaded once and cached), on the CPU.
@@ -104,7 +96,7 @@ def load_encoder() -> "ViT":
             f"Enc encoder weights {WEIGHTS_FILE} are missing; they ship with callibench; "
             f"rebuild them with `{TRAIN_COMMAND}` (after `callibench data prepare`)"
         )
-    sha = _sha256(WEIGHTS_FILE)
+    sha = file_sha256(WEIGHTS_FILE)
     if sha != cfg.get("weights_sha256"):
         raise EncWeightsMissing(
             f"Enc encoder weights {WEIGHTS_FILE} have sha256 {sha[:12]}..., but {CONFIG_FILE} expects "
