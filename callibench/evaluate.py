@@ -28,7 +28,6 @@ redone.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import math
@@ -51,7 +50,7 @@ from .canvas import DEFAULT_CANVAS, Canvas
 from .methods import check_prediction
 from .protocols import Protocol, ProtocolS, brush_hash, calibration_hash, centerline_to_trajectory, load_calibration, render
 from .trajectory import Centerline, Trajectory
-from .hashing import json_hash
+from .hashing import files_hash, json_hash
 
 __all__ = [
     "ROW_SCHEMA",
@@ -148,14 +147,6 @@ class SplitSource:
 
     def load(self, sample_id: str) -> EvalSample:
         return self.loader(sample_id)
-
-
-def _hash_files(paths: Iterable[Path], base: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(paths):
-        h.update(p.relative_to(base).as_posix().encode() + b"\0")
-        h.update(hashlib.sha256(p.read_bytes()).digest())
-    return h.hexdigest()[:16]
 
 
 def demo_data_root() -> Path:
@@ -271,7 +262,7 @@ def _callitraj_split(root: Path, split: str) -> SplitSource:
         return EvalSample(sid, img, s.meta.canvas, s.trajectory,
                           {"character": s.meta.character, "script": s.meta.script, "calligrapher": s.meta.calligrapher})
 
-    return SplitSource(split, dataset, synthetic, _hash_files(paths.values(), root), ids, load)
+    return SplitSource(split, dataset, synthetic, files_hash(paths.values(), root), ids, load)
 
 
 def _font_split(script: str, data: str | os.PathLike | None, canvas: Canvas) -> SplitSource:
@@ -287,7 +278,7 @@ def _font_split(script: str, data: str | os.PathLike | None, canvas: Canvas) -> 
         return EvalSample(sid, img.astype(np.float32), canvas, None, {"character": ch, "script": script})
 
     # Clerical characters are synthesised from stroke outlines, not drawn by a font.
-    return SplitSource(script, "fonts", script == "clerical", _hash_files(d.glob("*.png"), d), sorted(by_id), load)
+    return SplitSource(script, "fonts", script == "clerical", files_hash(d.glob("*.png"), d), sorted(by_id), load)
 
 
 def image_to_coverage(gray: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
@@ -354,7 +345,7 @@ def load_image_folder(folder: str | os.PathLike, canvas: Canvas = DEFAULT_CANVAS
         info["source_size"] = [int(cov.shape[0]), int(cov.shape[1])]
         return EvalSample(sid, fit_image(cov, canvas), canvas, None, info)
 
-    return SplitSource(f"images:{folder.name}", "images", False, _hash_files(files, folder), sorted(by_id), load)
+    return SplitSource(f"images:{folder.name}", "images", False, files_hash(files, folder), sorted(by_id), load)
 
 
 def load_split(split: str, data: str | os.PathLike | None = None, canvas: Canvas = DEFAULT_CANVAS) -> SplitSource:

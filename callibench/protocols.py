@@ -32,8 +32,6 @@ Protocol settings are frozen dataclasses with a ``version``; every result row re
 from __future__ import annotations
 
 import difflib
-import hashlib
-import json
 import warnings
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -44,6 +42,7 @@ import numpy as np
 from .canvas import DEFAULT_CANVAS, Canvas
 from .sim.calibration import WidthDepthMap
 from .trajectory import Centerline, Trajectory, arc_length
+from .hashing import json_hash
 
 __all__ = [
     "ProtocolM",
@@ -66,13 +65,9 @@ CALIBRATIONS: tuple[str, ...] = ("sim", "callirewrite")  # the maps of callibenc
 VERTICAL = np.array([0.0, 0.0, 0.0, 1.0])  # identity quaternion xyzw: the brush stands upright
 
 
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
-
-
 def brush_hash(params: Any) -> str:
     """16-hex-digit hash of a BrushParams (its ``to_dict()``), recorded with calibrations and rows."""
-    return _hash(params.to_dict())
+    return json_hash(params.to_dict())
 
 
 def _default_brush() -> Any:
@@ -100,7 +95,7 @@ class ProtocolM:
         return asdict(self)
 
     def settings_hash(self) -> str:
-        return _hash(self.to_dict())
+        return json_hash(self.to_dict())
 
     def accepts(self, output: str) -> bool:
         """Whether a method of this output kind can be scored under this protocol."""
@@ -147,7 +142,7 @@ class ProtocolS:
         return d
 
     def settings_hash(self) -> str:
-        return _hash(self.to_dict())
+        return json_hash(self.to_dict())
 
     def accepts(self, output: str) -> bool:
         """Both 6-DoF and centerline methods are scored under /s."""
@@ -238,7 +233,7 @@ def _stroke_path(xy: np.ndarray, z: np.ndarray, lift_mm: float) -> np.ndarray:
 
 def calibration_hash(cal: WidthDepthMap) -> str:
     """16-hex-digit hash of a width -> height map (its knots and name), recorded in /s rows."""
-    return _hash(cal.to_dict())
+    return json_hash(cal.to_dict())
 
 
 @lru_cache(maxsize=8)

@@ -40,6 +40,7 @@ from scipy.spatial.transform import Rotation
 from ..canvas import DEFAULT_CANVAS, Canvas
 from ..contact import STATE_DIM
 from ..trajectory import Trajectory
+from ..hashing import files_hash
 from .surrogate import CONFIGS, ContactSurrogate, Normalization, SurrogateConfig, save_checkpoint, surrogate_loss
 
 __all__ = [
@@ -67,12 +68,8 @@ def simulator_version() -> str:
     import callibench.sim as sim
 
     folder = Path(sim.__file__).resolve().parent
-    h = hashlib.sha256()
-    for p in sorted(folder.glob("*.py")):
-        h.update(p.name.encode() + b"\0")
-        h.update(hashlib.sha256(p.read_bytes()).digest())
     declared = getattr(sim, "SIM_VERSION", None)
-    return (f"{declared}+" if declared is not None else "") + h.hexdigest()[:16]
+    return (f"{declared}+" if declared is not None else "") + files_hash(folder.glob("*.py"), folder)
 
 
 def data_hash(root: str | Path, split: str) -> str:

@@ -27,7 +27,6 @@ and the drops mean(particle vs scan) - mean(surrogate vs scan).
 
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -38,7 +37,7 @@ import numpy as np
 
 from ..canvas import Canvas
 from ..trajectory import Centerline, Trajectory
-from ..hashing import json_hash
+from ..hashing import file_sha256, json_hash
 
 __all__ = [
     "FORWARD_MODELS",
@@ -156,10 +155,6 @@ def trajectory_centerline(traj: Trajectory, width_of_depth: Callable[[np.ndarray
     return Centerline(strokes, widths)
 
 
-def _file_hash(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-
-
 def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] = FORWARD_MODELS,
                 calibration: str = "sim") -> list[ForwardModel]:
     """The Table I forward models.
@@ -217,7 +212,7 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
             models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim))
         else:
             assert model is not None and cfg is not None
-            ck = _file_hash(Path(checkpoint) / "model.safetensors")
+            ck = file_sha256(Path(checkpoint) / "model.safetensors")[:16]
 
             def render_sur(traj: Trajectory, canvas: Canvas) -> np.ndarray:
                 tr = traj.resample_time(rate)
