@@ -1,4 +1,5 @@
-"""CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench check-results``, ``callibench methods``.
+"""CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench compare``, ``callibench check-results``,
+``callibench methods``.
 
 Top-level imports are kept light; the commands import the harness when they run.
 """
@@ -78,6 +79,36 @@ def _leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_rows(spec: str) -> list[dict[str, Any]]:
+    """Rows of one run given as a JSONL file, or a quoted glob of its shard files."""
+    import glob
+
+    from .cli import CliError
+    from .leaderboard import load_result_rows
+
+    paths = sorted(glob.glob(spec)) if any(ch in spec for ch in "*?[") else [spec]
+    if not paths:
+        raise CliError(f"{spec}: no result file matches")
+    return load_result_rows(paths)
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from .compare import compare_rows, plot_pairs, to_markdown
+
+    rows_a, rows_b = _run_rows(args.a), _run_rows(args.b)
+    c = compare_rows(rows_a, rows_b, metrics=args.metric or None, n_boot=args.n_boot, seed=args.seed)
+    print(to_markdown(c), end="")
+    if args.json:
+        from .atomic import atomic_write_text
+
+        atomic_write_text(args.json, c.to_json() + "\n")
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_pairs(rows_a, rows_b, c, args.plot, metrics=args.metric or None)
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def _check_results(args: argparse.Namespace) -> int:
     from .evaluate import check_results
     from .leaderboard import result_files
@@ -146,6 +177,19 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.set_defaults(func=_leaderboard)
+
+    p = root.add_parser("compare", help="paired comparison of two result runs on the same samples",
+                        description="Pair the rows of run A and run B by sample id and report, per metric, the means, "
+                        "the mean difference A - B with a paired bootstrap 95%% interval, wins/ties/losses and the "
+                        "Wilcoxon signed-rank p-value. Failed and unpaired samples are counted, never dropped.")
+    p.add_argument("a", help="run A: a JSONL result file (or a quoted glob of its shard files)")
+    p.add_argument("b", help="run B: a JSONL result file (or a quoted glob of its shard files)")
+    p.add_argument("--metric", action="append", help="metric to compare (repeatable; default: all with values)")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the comparison as JSON")
+    p.add_argument("--plot", default=None, metavar="FILE", help="also write per-sample A-vs-B scatter plots (PNG/PDF/SVG)")
+    p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=_compare)
 
     p = root.add_parser("check-results", help="check result files: schema, coverage, duplicates, versions",
                         description="Check JSONL result files (the shards of a run may be given together): schema, "

@@ -1,0 +1,280 @@
+"""Paired comparison of two result runs: is line A better than line B on the same samples?
+
+A leaderboard shows each line's mean with its own interval; two lines whose intervals
+overlap can still differ reliably when the difference is consistent sample by sample. This
+module pairs the rows of two runs by ``sample_id`` and reports, per metric:
+
+* the means of A and B over the samples where both have a finite value,
+* the mean paired difference ``A - B`` with a seeded percentile-bootstrap 95% interval
+  (samples are resampled as pairs),
+* wins / ties / losses of A, counted in the metric's better direction,
+* the two-sided Wilcoxon signed-rank p-value (:func:`scipy.stats.wilcoxon`),
+* a verdict: "A better", "B better" (the bootstrap interval excludes 0 on that side), or
+  "no clear difference".
+
+Nothing is dropped silently: samples failed in either run, samples present in only one
+run, and samples where a metric has no value in one run are counted in the report.
+
+Both runs must be on the same dataset, split and dataset content hash, and score with the
+same metric versions; otherwise :class:`ValueError` names the field that differs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["MetricComparison", "Comparison", "paired_bootstrap_ci", "compare_rows", "to_markdown", "plot_pairs"]
+
+# Row fields both runs must share for a paired comparison to mean anything.
+SAME_FIELDS = ("dataset", "split", "dataset_hash", "metric_versions", "synthetic")
+# Float difference under which two per-sample values count as a tie.
+TIE_TOL = 1e-12
+
+
+def paired_bootstrap_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int = 2000, seed: int = 0,
+                        level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of ``a - b`` and its percentile-bootstrap interval, resampling (a_i, b_i) as pairs.
+
+    Args:
+        a, b: per-sample values of the same n samples in the same order, n >= 1.
+        n_boot: resamples, drawn by ``numpy.random.default_rng(seed)``.
+        level: interval coverage in (0, 1).
+
+    Returns:
+        (mean difference, low, high); a single pair gives (d, d, d).
+
+    Raises:
+        ValueError: when the lengths differ or n == 0.
+    """
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    if np.asarray(a).shape != np.asarray(b).shape:
+        raise ValueError(f"paired values need equal lengths, got {len(a)} and {len(b)}")
+    if d.size == 0:
+        raise ValueError("paired_bootstrap_ci needs at least one pair")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    mean = float(d.mean())
+    if d.size == 1:
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
+    q = (1.0 - level) / 2.0
+    lo, hi = np.quantile(means, [q, 1.0 - q])
+    return mean, float(min(lo, mean)), float(max(hi, mean))
+
+
+@dataclass
+class MetricComparison:
+    """One metric of a paired comparison. Differences are ``A - B`` in the metric's unit."""
+
+    metric: str
+    higher_is_better: bool
+    n_pairs: int
+    n_missing_a: int
+    n_missing_b: int
+    mean_a: float | None
+    mean_b: float | None
+    diff: float | None
+    diff_low: float | None
+    diff_high: float | None
+    wins_a: int
+    ties: int
+    wins_b: int
+    wilcoxon_p: float | None
+    verdict: str
+
+
+@dataclass
+class Comparison:
+    """A paired comparison of run A against run B on one (dataset, split)."""
+
+    label_a: str
+    label_b: str
+    dataset: str
+    split: str
+    synthetic: bool
+    n_a: int
+    n_b: int
+    n_common: int
+    only_a: int
+    only_b: int
+    failed_a: int
+    failed_b: int
+    level: float
+    metrics: list[MetricComparison] = field(default_factory=list)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1, sort_keys=True)
+
+
+def _label(rows: Sequence[dict[str, Any]]) -> str:
+    r = rows[0]
+    cal = r.get("calibration")
+    cal_s = f" ({cal})" if cal and r.get("protocol") in ("s", "robot") and r.get("output_kind") == "centerline" else ""
+    return f"{r.get('method')}/{r.get('protocol')}{cal_s}"
+
+
+def _index(rows: Sequence[dict[str, Any]], name: str) -> dict[str, dict[str, Any]]:
+    if not rows:
+        raise ValueError(f"run {name} has no rows")
+    out: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        sid = r.get("sample_id")
+        if sid in out:
+            raise ValueError(f"run {name}: sample {sid!r} appears twice; merge shards with check-results first")
+        out[sid] = r
+    return out
+
+
+def _one_value(rows: Sequence[dict[str, Any]], key: str, name: str) -> Any:
+    vals = {json.dumps(r.get(key), sort_keys=True) for r in rows}
+    if len(vals) > 1:
+        raise ValueError(f"run {name}: rows disagree on {key!r} ({', '.join(sorted(vals))}); it mixes runs")
+    return rows[0].get(key)
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _wilcoxon(d: np.ndarray) -> float | None:
+    from scipy.stats import wilcoxon
+
+    if d.size == 0 or not np.any(np.abs(d) > TIE_TOL):
+        return None  # all ties: the test is undefined
+    return float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+
+
+def compare_rows(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]], *,
+                 metrics: Sequence[str] | None = None, n_boot: int = 2000, seed: int = 0,
+                 level: float = 0.95) -> Comparison:
+    """Pair two runs' rows by sample id and compare every shared metric (see module docstring).
+
+    Args:
+        rows_a, rows_b: result rows (``evaluate``/``replay`` JSONL rows) of the two runs; each
+            run must hold one row per sample (shards merged).
+        metrics: metric names to compare (default: every registered metric with a value in
+            both runs, in registry order).
+        n_boot, seed, level: the paired bootstrap (see :func:`paired_bootstrap_ci`).
+
+    Raises:
+        ValueError: a run is empty or holds a sample twice, the runs are on different data
+            (the differing field is named), or a requested metric is unknown.
+    """
+    from .metrics.registry import METRICS, get_metric
+
+    ia, ib = _index(rows_a, "A"), _index(rows_b, "B")
+    for key in SAME_FIELDS:
+        va, vb = _one_value(rows_a, key, "A"), _one_value(rows_b, key, "B")
+        if json.dumps(va, sort_keys=True) != json.dumps(vb, sort_keys=True):
+            raise ValueError(f"runs are not comparable: {key!r} is {va!r} in A and {vb!r} in B")
+    common = sorted(set(ia) & set(ib))
+    names = list(metrics) if metrics else [
+        m for m in METRICS if any(_finite((ia[s].get("metrics") or {}).get(m)) and
+                                  _finite((ib[s].get("metrics") or {}).get(m)) for s in common)]
+    out = Comparison(label_a=_label(rows_a), label_b=_label(rows_b), dataset=rows_a[0].get("dataset"),
+                     split=rows_a[0].get("split"), synthetic=bool(rows_a[0].get("synthetic")),
+                     n_a=len(ia), n_b=len(ib), n_common=len(common), only_a=len(set(ia) - set(ib)),
+                     only_b=len(set(ib) - set(ia)), failed_a=sum(bool(r.get("failure")) for r in rows_a),
+                     failed_b=sum(bool(r.get("failure")) for r in rows_b), level=level)
+    for m in names:
+        spec = get_metric(m)
+        va = [(ia[s].get("metrics") or {}).get(m) for s in common]
+        vb = [(ib[s].get("metrics") or {}).get(m) for s in common]
+        ok = [i for i in range(len(common)) if _finite(va[i]) and _finite(vb[i])]
+        a = np.array([va[i] for i in ok], dtype=np.float64)
+        b = np.array([vb[i] for i in ok], dtype=np.float64)
+        miss_a = sum(not _finite(v) for v in va)
+        miss_b = sum(not _finite(v) for v in vb)
+        if not ok:
+            out.metrics.append(MetricComparison(m, spec.higher_is_better, 0, miss_a, miss_b, None, None, None, None,
+                                                None, 0, 0, 0, None, "no pairs"))
+            continue
+        diff, lo, hi = paired_bootstrap_ci(a, b, n_boot=n_boot, seed=seed, level=level)
+        signed = (a - b) if spec.higher_is_better else (b - a)  # > 0: A better on that sample
+        wins_a = int(np.sum(signed > TIE_TOL))
+        wins_b = int(np.sum(signed < -TIE_TOL))
+        better_lo, better_hi = (lo, hi) if spec.higher_is_better else (-hi, -lo)
+        if better_lo > 0:
+            verdict = "A better"
+        elif better_hi < 0:
+            verdict = "B better"
+        else:
+            verdict = "no clear difference"
+        out.metrics.append(MetricComparison(
+            m, spec.higher_is_better, len(ok), miss_a, miss_b, float(a.mean()), float(b.mean()), diff, lo, hi,
+            wins_a, len(ok) - wins_a - wins_b, wins_b, _wilcoxon(a - b), verdict))
+    return out
+
+
+def _f(v: float | None, d: int = 4) -> str:
+    return "—" if v is None else f"{v:.{d}f}"
+
+
+def to_markdown(c: Comparison) -> str:
+    """The comparison as a Markdown table with a header naming the runs and the counts."""
+    data = f"{c.dataset}" + (" (synthetic)" if c.synthetic else "")
+    pct = int(round(c.level * 100))
+    lines = [
+        f"Paired comparison on {data}, split {c.split}: A = {c.label_a}, B = {c.label_b}",
+        f"samples: A {c.n_a}, B {c.n_b}, paired {c.n_common}; only in A {c.only_a}, only in B {c.only_b}; "
+        f"failed: A {c.failed_a}, B {c.failed_b}",
+        "",
+        f"| metric | n | A | B | A − B [{pct}% CI] | A wins / ties / B wins | Wilcoxon p | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m in c.metrics:
+        arrow = "↑" if m.higher_is_better else "↓"
+        miss = f" (no value: A {m.n_missing_a}, B {m.n_missing_b})" if (m.n_missing_a or m.n_missing_b) else ""
+        ci = "—" if m.diff is None else f"{m.diff:+.4f} [{m.diff_low:+.4f}, {m.diff_high:+.4f}]"
+        p = "—" if m.wilcoxon_p is None else f"{m.wilcoxon_p:.3g}"
+        lines.append(f"| {m.metric} {arrow} | {m.n_pairs}{miss} | {_f(m.mean_a)} | {_f(m.mean_b)} | {ci} | "
+                     f"{m.wins_a} / {m.ties} / {m.wins_b} | {p} | {m.verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_pairs(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]], c: Comparison,
+               path: str, *, metrics: Sequence[str] | None = None) -> None:
+    """One scatter panel per metric, A against B per sample, with the diagonal (PNG/PDF/SVG).
+
+    Points above the diagonal are samples where A has the larger value. The title says
+    "synthetic" when the data is.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .atomic import atomic_write
+
+    ia, ib = _index(rows_a, "A"), _index(rows_b, "B")
+    names = list(metrics) if metrics else [m.metric for m in c.metrics if m.n_pairs]
+    if not names:
+        raise ValueError("nothing to plot: no metric has pairs")
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
+    common = sorted(set(ia) & set(ib))
+    for ax, m in zip(axes[0], names):
+        pts = [((ia[s].get("metrics") or {}).get(m), (ib[s].get("metrics") or {}).get(m)) for s in common]
+        pts = [(x, y) for x, y in pts if _finite(x) and _finite(y)]
+        xs, ys = np.array([p[1] for p in pts]), np.array([p[0] for p in pts])
+        ax.scatter(xs, ys, s=10, alpha=0.7)
+        lo, hi = float(min(xs.min(), ys.min())), float(max(xs.max(), ys.max()))
+        pad = 0.02 * (hi - lo or 1.0)
+        ax.plot([lo - pad, hi + pad], [lo - pad, hi + pad], color="0.5", lw=0.8)
+        ax.set_xlabel(f"B: {c.label_b}")
+        ax.set_ylabel(f"A: {c.label_a}")
+        ax.set_title(m, fontsize=10)
+    syn = " — synthetic data" if c.synthetic else ""
+    fig.suptitle(f"{c.dataset} / {c.split}{syn}", fontsize=10)
+    fig.tight_layout()
+    fmt = str(path).rsplit(".", 1)[-1].lower()
+    if fmt not in ("png", "pdf", "svg"):
+        raise ValueError(f"{path}: plot format must be .png, .pdf or .svg")
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(fh, format=fmt, dpi=110, metadata={"Software": None} if fmt == "png" else None)
+    plt.close(fig)
