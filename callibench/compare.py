@@ -256,9 +256,13 @@ def plot_pairs(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]
     names = list(metrics) if metrics else [m.metric for m in c.metrics if m.n_pairs]
     if not names:
         raise ValueError("nothing to plot: no metric has pairs")
-    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
+    ncol = min(4, len(names))
+    nrow = -(-len(names) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.3 * ncol, 3.3 * nrow), squeeze=False)
+    for ax in axes.flat[len(names):]:
+        ax.set_visible(False)
     common = sorted(set(ia) & set(ib))
-    for ax, m in zip(axes[0], names):
+    for ax, m in zip(axes.flat, names):
         pts = [((ia[s].get("metrics") or {}).get(m), (ib[s].get("metrics") or {}).get(m)) for s in common]
         pts = [(x, y) for x, y in pts if _finite(x) and _finite(y)]
         xs, ys = np.array([p[1] for p in pts]), np.array([p[0] for p in pts])
