@@ -168,7 +168,7 @@ def test_boundary_weights_and_loss_values():
 
 
 def test_matches_simulator_ink():
-    from callibench.sim import BrushParams, simulate
+    from callibench.sim import BrushParams, frame_exposure, simulate
     from callibench.data.demo import demo_sample
 
     cv = Canvas(80.0, 256)
@@ -178,10 +178,11 @@ def test_matches_simulator_ink():
     st = res.contact
     assert st.c.sum() > 10
     # The simulator's own footprint polygons through the soft rasterizer ...
-    raw = render_contours(torch.tensor(res.contours)[None], torch.tensor(st.c)[None], cv).numpy()[0]
+    ex = torch.tensor(frame_exposure(traj.t))[None]  # the simulator weights its ink by exposure too
+    raw = render_contours(torch.tensor(res.contours)[None], torch.tensor(st.c)[None], cv, exposure=ex).numpy()[0]
     # ... and its contact states (32-frequency Fourier contours) through the torch decode.
     dec = render_states(torch.tensor(st.c)[None], torch.tensor(st.mu)[None], torch.tensor(st.sigma)[None],
-                        torch.tensor(st.F)[None], cv).numpy()[0]
+                        torch.tensor(st.F)[None], cv, exposure=ex).numpy()[0]
     b = res.ink >= 0.5
     # Measured 0.99 for both on demo characters; the floor leaves room for simulator changes.
     for ink, floor in ((raw, 0.97), (dec, 0.97)):

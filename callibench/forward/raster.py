@@ -196,7 +196,8 @@ def _chunk_logs(
 
 
 def render_contours(
-    contours: torch.Tensor, gate: torch.Tensor, canvas: Canvas, settings: RasterSettings = RasterSettings()
+    contours: torch.Tensor, gate: torch.Tensor, canvas: Canvas, settings: RasterSettings = RasterSettings(),
+    exposure: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Render footprint polygons into ink coverage by eq. (5).
 
@@ -206,6 +207,10 @@ def render_contours(
         gate: (B, T) gates g_t in [0, 1] (already passed through the contact gate).
         canvas: the pixel grid of the output.
         settings: see :class:`RasterSettings`.
+        exposure: optional (B, T) >= 0, frames of the reference rate each frame stands for
+            (:func:`callibench.sim.frame_exposure`); each frame's log-transmittance is scaled by
+            it, as the simulator's ink is. None = 1 (trajectories at the reference rate, 120 Hz,
+            as the contact surrogate's are).
 
     Returns:
         (B, H, W) coverage in [0, 1], 1 = ink, rows running down (row 0 = top of the cell).
@@ -216,6 +221,12 @@ def render_contours(
     B, T, P, _ = contours.shape
     if gate.shape != (B, T):
         raise ValueError(f"gate must have shape (B, T) = ({B}, {T}), got {tuple(gate.shape)}")
+    if exposure is not None:
+        if exposure.shape != (B, T):
+            raise ValueError(f"exposure must have shape (B, T) = ({B}, {T}), got {tuple(exposure.shape)}")
+        if not bool(torch.all(exposure >= 0)):
+            raise ValueError("exposure must be >= 0 (frames of the reference rate)")
+        ex = exposure.reshape(B * T).to(dtype=contours.dtype, device=contours.device)
     H = W = int(canvas.px)
     dt, dev = contours.dtype, contours.device
     s = canvas.px / canvas.size_mm
@@ -276,6 +287,8 @@ def render_contours(
         fi = idx[sl]
         args = (poly[fi], g[fi], r0[sl], c0[sl], h, w, 1.0 / eps_px)
         logs = checkpoint(_chunk_logs, *args, use_reentrant=False) if use_ckpt else _chunk_logs(*args)
+        if exposure is not None:
+            logs = logs * ex[fi][:, None, None]
         with torch.no_grad():
             b = fi // T
             rows = r0[sl][:, None] + torch.arange(h, device=dev)[None, :]
@@ -296,19 +309,20 @@ def render_states(
     F: torch.Tensor,
     canvas: Canvas,
     settings: RasterSettings = RasterSettings(),
+    exposure: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Render contact states C_t = (c, mu, sigma, F) into ink coverage.
 
     Args:
         c: (B, T) contact probability in [0, 1].
         mu: (B, T, 2) centroid, mm. sigma: (B, T) RMS radius, mm. F: (B, T, 64) shape.
-        canvas, settings: as :func:`render_contours`.
+        canvas, settings, exposure: as :func:`render_contours`.
 
     Returns:
         (B, H, W) coverage in [0, 1]; differentiable w.r.t. every input.
     """
     contours = decode_contour_torch(mu, sigma, F)
-    return render_contours(contours, contact_gate(c, settings.tau_c), canvas, settings)
+    return render_contours(contours, contact_gate(c, settings.tau_c), canvas, settings, exposure)
 
 
 def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 0.5) -> np.ndarray:

@@ -1,5 +1,6 @@
 """callibench.sim: the particle bristle-bundle simulator of the paper's Sec. III-C, the
-contact cross-sections it produces, and the ink it deposits (eq. 5).
+contact cross-sections it produces, and the ink it deposits (eq. 5, each frame weighted by
+the time it stands for).
 
 Public API::
 
@@ -16,7 +17,7 @@ This package never imports ``callibench.forward``.
 """
 
 from .brush import BrushGeometry, make_brush
-from .ink import InkAccumulator, polygon_coverage
+from .ink import INK_REFERENCE_RATE_HZ, InkAccumulator, frame_exposure, polygon_coverage
 from .params import BrushParams
 from .section import footprint_contour
 from .simulator import SimResult, prepare_poses, simulate, simulate_batch
@@ -31,6 +32,8 @@ __all__ = [
     "prepare_poses",
     "footprint_contour",
     "InkAccumulator",
+    "INK_REFERENCE_RATE_HZ",
+    "frame_exposure",
     "polygon_coverage",
     "WidthDepthMap",
     "width_map",

@@ -1,8 +1,17 @@
 """Ink deposition on the Canvas: each frame's footprint polygon is rasterised with
 anti-aliasing (area coverage a_t in [0, 1] per pixel) and accumulated by saturating
-coverage, eq. (5) with the gate g_t = c_t in {0, 1}:
+coverage, eq. (5) with the gate g_t = c_t in {0, 1}, each frame weighted by its exposure
+e_t = dt_t / dt_ref (the time the frame stands for, in frames of the reference rate
+:data:`INK_REFERENCE_RATE_HZ`):
 
-    I(pi) = 1 - prod_t (1 - a_t(pi)).
+    I(pi) = 1 - prod_t (1 - a_t(pi)) ** e_t.
+
+Why the exposure: eq. (5) as printed deposits once per frame, so the same motion sampled at
+twice the rate darkens every partly covered edge pixel twice as often and the ink at the 0.5
+threshold grows (measured on a 1 mm-deep straight stroke: +20 % area from 120 to 240 Hz,
+against +2 % for the footprints themselves). Weighting by time makes the deposit a time
+integral: at the reference rate e_t = 1 and the formula is eq. (5) exactly; at other rates or
+with the /s protocol's substeps (uneven dt) the same motion leaves the same ink.
 
 Coverage is the share of a ``supersample`` x ``supersample`` grid of sample points in each
 pixel that fall inside the polygon (even-odd rule), found by a vectorised scanline fill
@@ -18,7 +27,36 @@ import numpy as np
 
 from ..canvas import Canvas
 
-__all__ = ["InkAccumulator", "polygon_coverage"]
+__all__ = ["INK_REFERENCE_RATE_HZ", "InkAccumulator", "frame_exposure", "polygon_coverage"]
+
+#: Frame rate (Hz) at which one frame deposits eq. (5)'s full a_t; the rate of CalliTraj-synth
+#: logs and of the contact surrogate, so their ink is eq. (5) as printed.
+INK_REFERENCE_RATE_HZ = 120.0
+# Exposures within this of 1 are taken as exactly 1 (float noise in regular timestamps).
+_EXPOSURE_SNAP = 1e-6
+
+
+def frame_exposure(t: np.ndarray, reference_rate_hz: float = INK_REFERENCE_RATE_HZ) -> np.ndarray:
+    """Exposure e_t = dt_t * reference_rate of each frame of timestamps ``t`` (T,) s.
+
+    dt_t is the interval since the previous frame (the first frame takes the first
+    interval). Values within 1e-6 of 1 are set to exactly 1. Returns float64 (T,) >= 0;
+    a single frame gets exposure 1.
+
+    Raises:
+        ValueError: when ``t`` is not 1-D, not finite or decreases.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or not np.all(np.isfinite(t)):
+        raise ValueError(f"timestamps must be a finite 1-D array in s, got shape {t.shape}")
+    if t.size < 2:
+        return np.ones(t.size)
+    dt = np.diff(t)
+    if np.any(dt < 0):
+        raise ValueError(f"timestamps decrease at frame {int(np.argmax(dt < 0)) + 1}; sort the trajectory by time")
+    e = np.concatenate([dt[:1], dt]) * float(reference_rate_hz)
+    e[np.abs(e - 1.0) < _EXPOSURE_SNAP] = 1.0
+    return e
 
 
 def _scanline_fill(pts: np.ndarray, H: int, W: int) -> np.ndarray:
@@ -81,14 +119,20 @@ class InkAccumulator:
         self.supersample = int(supersample)
         self._paper = np.ones(canvas.shape, dtype=np.float32)  # prod_t (1 - a_t)
 
-    def add(self, poly_mm: np.ndarray, gate: float = 1.0) -> None:
-        """Deposit one footprint polygon (M, 2) in mm, gated by ``gate`` in [0, 1]."""
+    def add(self, poly_mm: np.ndarray, gate: float = 1.0, exposure: float = 1.0) -> None:
+        """Deposit one footprint polygon (M, 2) in mm, gated by ``gate`` in [0, 1], for
+        ``exposure`` >= 0 frames of the reference rate (see :func:`frame_exposure`)."""
+        if not exposure >= 0.0:
+            raise ValueError(f"exposure must be >= 0, got {exposure}")
         cov = polygon_coverage(poly_mm, self.canvas, self.supersample)
         if cov is None:
             return
         r0, c0, alpha = cov
         h, w = alpha.shape
-        self._paper[r0 : r0 + h, c0 : c0 + w] *= np.float32(1.0) - np.float32(gate) * alpha
+        keep = np.float32(1.0) - np.float32(gate) * alpha
+        if exposure != 1.0:
+            keep = np.power(keep, np.float32(exposure), dtype=np.float32)
+        self._paper[r0 : r0 + h, c0 : c0 + w] *= keep
 
     def image(self) -> np.ndarray:
         """Ink coverage float32 (H, W) in [0, 1], 1 = ink."""

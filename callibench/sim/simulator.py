@@ -32,7 +32,7 @@ from ..contact import N_POINTS, ContactStates, encode_canonical
 from ..geometry import quat_to_matrix
 from ..trajectory import UNIT_QUAT_TOL, Trajectory
 from .brush import BrushGeometry, make_brush
-from .ink import InkAccumulator
+from .ink import InkAccumulator, frame_exposure
 from .params import BrushParams
 from .section import footprint_contour
 
@@ -361,13 +361,14 @@ def simulate_batch(
         has = n_contact >= params.min_contact_particles
         contours = np.full((Tb, N_POINTS, 2), np.nan)
         acc = InkAccumulator(canvas)
+        exposure = frame_exposure(tr.t)
         t_sec = t_ink = 0.0
         for t in np.flatnonzero(has):
             t0 = time.perf_counter()
             contours[t] = footprint_contour(contact_xy[b][t], params)
             t1 = time.perf_counter()
             if ink:
-                acc.add(contours[t])
+                acc.add(contours[t], exposure=float(exposure[t]))
             t_sec += t1 - t0
             t_ink += time.perf_counter() - t1
         states = ContactStates.empty(Tb)

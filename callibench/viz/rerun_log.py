@@ -165,7 +165,7 @@ def ink_steps(name: str, t: np.ndarray, contours: np.ndarray, canvas: Canvas, n_
     ``SimResult.ink`` for the same supersampling). A trajectory that never touches gives one
     blank image at its last frame. ``t`` (T,) s.
     """
-    from ..sim.ink import InkAccumulator
+    from ..sim.ink import InkAccumulator, frame_exposure
 
     c = np.asarray(contours, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
@@ -176,10 +176,11 @@ def ink_steps(name: str, t: np.ndarray, contours: np.ndarray, canvas: Canvas, n_
     has = np.all(np.isfinite(c), axis=(1, 2))
     keep = evenly(np.flatnonzero(has), n_steps) if has.any() else np.array([len(c) - 1])
     acc = InkAccumulator(canvas, supersample)
+    exposure = frame_exposure(t)
     images, j = [], 0
     for k in range(int(keep[-1]) + 1):
         if has[k]:
-            acc.add(c[k])
+            acc.add(c[k], exposure=float(exposure[k]))
         if k == keep[j]:
             images.append(acc.image())
             j += 1
