@@ -117,7 +117,8 @@ class ProtocolS:
     """
 
     name: str = field(default="s", init=False)
-    version: str = field(default="2", init=False)
+    # 3: the simulator's ink is weighted by frame exposure (callibench.sim SIM_VERSION 2).
+    version: str = field(default="3", init=False)
     rate_hz: float = 240.0
     max_step_mm: float = 0.3
     speed_mm_s: float = 40.0
@@ -136,9 +137,13 @@ class ProtocolS:
             object.__setattr__(self, "brush", _default_brush())
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready settings: name, version, rates, calibration and the brush's hash."""
+        """JSON-ready settings: name, version, rates, calibration, the brush's hash and the
+        simulator's declared output version (``callibench.sim.SIM_VERSION``)."""
+        from .sim import SIM_VERSION
+
         d = {k: getattr(self, k) for k in ("name", "version", "rate_hz", "max_step_mm", "speed_mm_s", "lift_mm", "calibration")}
         d["brush_hash"] = brush_hash(self.brush)
+        d["simulator_version"] = SIM_VERSION
         return d
 
     def settings_hash(self) -> str:

@@ -16,6 +16,7 @@ from PIL import Image
 
 from callibench.canvas import Canvas
 from callibench.data.demo import write_demo_root
+from callibench.sim import SIM_VERSION
 from callibench.evaluate import (
     PredictionDirMethod,
     check_results,
@@ -52,7 +53,7 @@ def test_oracle_trajectory_metrics_are_perfect_under_s(root, tmp_path):
     rows = evaluate(get_method("oracle"), src, ProtocolS(brush=TINY), tmp_path / "o.jsonl", limit=2, progress=False)
     assert len(rows) == 2
     for r in rows:
-        assert r["failure"] is None and r["is_reference"] and r["protocol"] == "s" and r["protocol_version"] == "2"
+        assert r["failure"] is None and r["is_reference"] and r["protocol"] == "s" and r["protocol_version"] == "3"
         m = r["metrics"]
         assert m["rmse"] == pytest.approx(0.0, abs=1e-9) and m["orientation_mae"] == pytest.approx(0.0, abs=1e-6)
         assert m["frechet"] == pytest.approx(0.0, abs=1e-9) and m["xyz_cosine"] == pytest.approx(1.0)
@@ -199,7 +200,7 @@ def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
     (r,) = evaluate(get_method("skeleton"), src, ProtocolS(), tmp_path / "v.jsonl", limit=1, seed=3,
                     progress=False)
     assert r["seed"] == 3 and r["failure"] is None and r["calibration"] == "sim" and len(r["calibration_hash"]) == 16
-    assert r["split_n"] == 5 and r["limit"] == 1 and r["shard"] == [0, 1] and r["protocol_settings"]["version"] == "2"
+    assert r["split_n"] == 5 and r["limit"] == 1 and r["shard"] == [0, 1] and r["protocol_settings"]["version"] == "3" and r["protocol_settings"]["simulator_version"] == SIM_VERSION
     for k in ("callibench_version", "method_version", "protocol_hash", "metric_suite_hash", "brush_hash", "dataset_hash"):
         assert isinstance(r[k], str) and r[k], k
     from callibench.metrics import METRICS

@@ -58,7 +58,7 @@ def test_m_refuses_a_trajectory_and_protocol_names():
         get_protocol("s", calibration="robotic")
     with pytest.raises(ValueError, match="/s only"):
         get_protocol("m", calibration="sim")
-    assert get_protocol("/s").to_dict()["version"] == "2"
+    assert get_protocol("/s").to_dict()["version"] == "3"
 
 
 def test_centerline_becomes_a_vertical_brush_trajectory():

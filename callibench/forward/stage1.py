@@ -62,8 +62,9 @@ def simulator_version() -> str:
     """16-hex-digit sha256 over the ``callibench/sim/*.py`` source files (relative names and bytes,
     sorted), prefixed by ``callibench.sim.SIM_VERSION`` where the simulator defines one.
 
-    ``callibench.sim`` exposes no version constant of its own, so its source is the version:
-    teacher states cached or distilled under another simulator code never match this key.
+    The declared version says when outputs changed; the source hash on top makes any code
+    change a new key, so teacher states cached or distilled under another simulator code
+    never match it.
     """
     import callibench.sim as sim
 

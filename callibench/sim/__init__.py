@@ -16,13 +16,20 @@ Public API::
 This package never imports ``callibench.forward``.
 """
 
-from .brush import BrushGeometry, make_brush
-from .ink import INK_REFERENCE_RATE_HZ, InkAccumulator, frame_exposure, polygon_coverage
-from .params import BrushParams
-from .section import footprint_contour
-from .simulator import SimResult, prepare_poses, simulate, simulate_batch
+#: Version of the simulator's outputs (states, footprints, ink). Bump it whenever a change
+#: alters what a given trajectory and brush produce: /s result rows record it, so rows
+#: rendered by different physics never mix in one leaderboard line.
+#: 1: the paper's eq. (5) once per frame.  2: ink weighted by frame exposure (dt x 120 Hz).
+SIM_VERSION = "2"
+
+from .brush import BrushGeometry, make_brush  # noqa: E402
+from .ink import INK_REFERENCE_RATE_HZ, InkAccumulator, frame_exposure, polygon_coverage  # noqa: E402
+from .params import BrushParams  # noqa: E402
+from .section import footprint_contour  # noqa: E402
+from .simulator import SimResult, prepare_poses, simulate, simulate_batch  # noqa: E402
 
 __all__ = [
+    "SIM_VERSION",
     "BrushParams",
     "BrushGeometry",
     "make_brush",
