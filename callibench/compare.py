@@ -282,3 +282,78 @@ def plot_pairs(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]
     with atomic_write(path, "wb") as fh:
         fig.savefig(fh, format=fmt, dpi=110, metadata={"Software": None} if fmt == "png" else None)
     plt.close(fig)
+
+
+#: Image metrics compared against the reference in the leaderboard's comparison page.
+REFERENCE_METRICS = ("iou", "cldice", "psnr", "enc")
+
+
+def _line_key(r: dict[str, Any]) -> tuple:
+    rb = r.get("robot") if isinstance(r.get("robot"), dict) else {}
+    return (r.get("method"), r.get("protocol"), r.get("calibration") if r.get("output_kind") == "centerline" else None,
+            rb.get("arm"), rb.get("control_rate_hz"))
+
+
+def _family(protocol: Any) -> str:
+    p = str(protocol)
+    return "forward" if p.startswith("forward") else ("robot" if p == "robot" else "ink")
+
+
+def reference_comparisons(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int = 0,
+                          metrics: Sequence[str] = REFERENCE_METRICS) -> str:
+    """Markdown: every method line paired against every reference line of the same
+    (dataset, split) and family (ink lines /m and /s against reference /s lines; robot lines
+    against reference robot lines). Each cell is the mean difference method − reference with
+    its paired bootstrap 95% interval, marked ▲ (method better), ▼ (reference better) or
+    ≈ (the interval contains 0) in the metric's direction. Forward-model rows are skipped.
+    Deterministic: the same rows give the same bytes. Empty string when nothing pairs.
+    """
+    from .metrics.registry import get_metric
+
+    by: dict[tuple, dict[tuple, list[dict[str, Any]]]] = {}
+    for r in rows:
+        if _family(r.get("protocol")) == "forward":
+            continue
+        by.setdefault((r.get("dataset"), r.get("split")), {}).setdefault(_line_key(r), []).append(r)
+    out: list[str] = []
+    for (ds, split), lines in sorted(by.items(), key=lambda kv: (str(kv[0][0]), str(kv[0][1]))):
+        refs = [k for k, v in lines.items() if v[0].get("is_reference")]
+        meths = [k for k, v in lines.items() if not v[0].get("is_reference")]
+        table: list[str] = []
+        for rk in sorted(refs, key=str):
+            for mk in sorted(meths, key=str):
+                ra, rb = lines[mk], lines[rk]
+                if _family(ra[0].get("protocol")) != _family(rb[0].get("protocol")):
+                    continue
+                if _family(ra[0].get("protocol")) == "ink" and rb[0].get("protocol") != "s":
+                    continue
+                c = compare_rows(ra, rb, metrics=[m for m in metrics if m in (ra[0].get("metric_versions") or {})],
+                                 n_boot=n_boot, seed=seed)
+                cells = []
+                for m in c.metrics:
+                    if m.diff is None:
+                        cells.append("—")
+                        continue
+                    mark = {"A better": "▲", "B better": "▼"}.get(m.verdict, "≈")
+                    cells.append(f"{m.diff:+.4f} [{m.diff_low:+.4f}, {m.diff_high:+.4f}] {mark}")
+                names = [m.metric for m in c.metrics]
+                if not table:
+                    from .leaderboard import _TITLES
+
+                    arrows = [f"{_TITLES.get(n, n)}{' (' + get_metric(n).unit + ')' if get_metric(n).unit else ''} "
+                              f"{'↑' if get_metric(n).higher_is_better else '↓'}" for n in names]
+                    table += [f"| line | reference | pairs (failed: line, ref) | " + " | ".join(f"Δ {a}" for a in arrows) + " |",
+                              "|---|---|---|" + "---|" * len(names)]
+                table.append(f"| {c.label_a} | {c.label_b} | {c.n_common} ({c.failed_a}, {c.failed_b}) | "
+                             + " | ".join(cells) + " |")
+        if table:
+            syn = " (synthetic)" if lines[next(iter(lines))][0].get("synthetic") else ""
+            out += [f"### {ds}{syn}, split {split}", ""] + table + [""]
+    if not out:
+        return ""
+    head = ["# Paired comparisons against the references", "",
+            "Each cell: mean per-sample difference line − reference over the samples both scored, with a "
+            f"paired percentile-bootstrap 95% interval ({n_boot} resamples, seed {seed}); ▲ the line is better, "
+            "▼ the reference is better, ≈ the interval contains 0 (no clear difference). Made by "
+            "`callibench leaderboard --write`; one pair in detail: `callibench compare A.jsonl B.jsonl`.", ""]
+    return "\n".join(head + out)

@@ -55,8 +55,15 @@ def _leaderboard(args: argparse.Namespace) -> int:
     summary = summarize(rows, n_boot=args.n_boot, seed=args.seed)
     preamble = markdown_preamble(files, len(rows), Path.cwd())
     if args.write:
+        from .atomic import atomic_write_text
+        from .compare import reference_comparisons
+
         for p in write_all(summary, args.write, preamble=preamble):
             print(f"wrote {p}")
+        text = reference_comparisons(rows, n_boot=args.n_boot, seed=args.seed)
+        if text:
+            atomic_write_text(Path(args.write) / "comparisons.md", text)
+            print(f"wrote {Path(args.write) / 'comparisons.md'}")
     elif args.out:
         from .atomic import atomic_write_text
 

@@ -133,3 +133,21 @@ def test_cli_compare_writes_json_and_plot(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "callibench", "compare", str(fa), str(tmp_path / "nope.jsonl")],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "nope.jsonl" in bad.stderr
+
+
+def test_reference_comparisons_pair_lines_by_family():
+    from callibench.compare import reference_comparisons
+
+    ref = _rows("oracle", {"iou": [0.9, 0.8, 0.85, 0.95]}, is_reference=True)
+    worse = _rows("meth", {"iou": [0.7, 0.6, 0.66, 0.8]}, protocol="m", output_kind="centerline")
+    tied = _rows("other", {"iou": [0.91, 0.79, 0.86, 0.94]})
+    robot_ref = _rows("oracle", {"iou": [0.5, 0.5, 0.5, 0.5]}, protocol="robot", is_reference=True)
+    fwd = _rows("particle", {"iou": [0.1, 0.1, 0.1, 0.1]}, protocol="forward")
+    text = reference_comparisons(ref + worse + tied + robot_ref + fwd, n_boot=500)
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")][1:]
+    assert len(lines) == 2, text  # the /m and /s lines against oracle/s; robot ref has no robot method; forward skipped
+    by = {ln.split(" | ")[0][2:]: ln for ln in lines}
+    assert "▼" in by["meth/m"] and "-0.1850" in by["meth/m"]  # (-0.2 - 0.2 - 0.19 - 0.15) / 4
+    assert "≈" in by["other/s"]
+    assert "(synthetic)" in text
+    assert reference_comparisons(worse + tied) == ""  # no reference: nothing to pair

@@ -104,7 +104,7 @@ def test_committed_tables_are_current_with_the_committed_rows(tmp_path, monkeypa
 
     monkeypatch.chdir(REPO)
     assert main(["leaderboard", "--results", "leaderboard/results", "--write", str(tmp_path)]) == 0
-    for name in ("README.md", "leaderboard.tex", "index.html", "leaderboard.csv"):
+    for name in ("README.md", "leaderboard.tex", "index.html", "leaderboard.csv", "comparisons.md"):
         assert (tmp_path / name).read_bytes() == (LB / name).read_bytes(), f"{name}: rebuild with bash leaderboard/make.sh"
     summ = summarize(load_result_rows(sorted((LB / "results").glob("*.jsonl"))))
     g = {x.label: x for x in summ}
