@@ -51,21 +51,17 @@ def paired_bootstrap_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int =
     Raises:
         ValueError: when the lengths differ or n == 0.
     """
-    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
-    if np.asarray(a).shape != np.asarray(b).shape:
+    if np.shape(a) != np.shape(b):
         raise ValueError(f"paired values need equal lengths, got {len(a)} and {len(b)}")
-    if d.size == 0:
+    if len(a) == 0:
         raise ValueError("paired_bootstrap_ci needs at least one pair")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    mean = float(d.mean())
-    if d.size == 1:
-        return mean, mean, mean
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
-    q = (1.0 - level) / 2.0
-    lo, hi = np.quantile(means, [q, 1.0 - q])
-    return mean, float(min(lo, mean)), float(max(hi, mean))
+    from .leaderboard import bootstrap_ci
+
+    # Resampling the pairs and averaging their differences is the bootstrap of the differences.
+    return bootstrap_ci(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64), n_boot=n_boot, seed=seed,
+                        level=level)
 
 
 @dataclass
