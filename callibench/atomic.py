@@ -1,7 +1,8 @@
 """Atomic file writes: write to a temporary file beside the target, then rename.
 
 An interrupted write never leaves a half file under the final name, and an
-existing file is only replaced once the new one is complete.
+existing file is only replaced once the new one is complete. :func:`run_lock` keeps a
+second process from appending to a results file that a run is writing.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-__all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "run_lock"]
 
 
 @contextlib.contextmanager
@@ -48,3 +49,38 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     with atomic_write(path, "w") as f:
         f.write(text)
+
+
+@contextlib.contextmanager
+def run_lock(folder: str | os.PathLike, results: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` (created if missing) while one run appends to
+    ``results``, so that two processes never write the same results file (their rows would
+    be duplicated). The lock is ``flock`` on the folder itself: no lock file is left behind,
+    and the OS releases it when the process ends, even by SIGKILL. Where ``fcntl`` does not
+    exist (Windows) nothing is locked.
+
+    Raises:
+        ResultsBusyError: another process holds the lock; the message names ``results`` and
+            how to run in parallel instead (shards).
+    """
+    from .errors import ResultsBusyError
+
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock on this platform
+        yield
+        return
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ResultsBusyError(
+                f"{results} is being written by another run right now; wait for it to finish (a rerun then "
+                "resumes), or run in parallel with --shard i/n, each shard writing its own file"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock

@@ -16,7 +16,7 @@ import sys
 from typing import Sequence
 
 from . import __version__
-from .errors import CliError
+from .errors import CliError, ResultsBusyError
 
 COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
@@ -64,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as e:
         print(f"callibench: error: {e}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, ResultsBusyError) as e:
         # Library errors already name the file, field and fix; show them without a traceback.
         print(f"callibench: error: {e}", file=sys.stderr)
         return 2

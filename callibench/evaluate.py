@@ -604,8 +604,11 @@ def evaluate(
 
     Raises:
         ValueError: a 6-DoF method under /m (scored under /s only), or a bad shard.
+        ResultsBusyError: another process is writing ``out`` (:func:`callibench.atomic.run_lock`).
     """
     from tqdm import tqdm
+
+    from .atomic import run_lock
 
     if not protocol.accepts(method.output):
         raise ValueError(f"method {method.name!r} outputs {method.output!r}: it is scored under protocol /s only")
@@ -622,15 +625,16 @@ def evaluate(
     base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
                     seed=seed, shard=(i, n), limit=limit)
     key = _run_key(base)
-    existing = read_rows(out, repair=True)
-    done = {r["sample_id"] for r in existing if _run_key(r) == key}
-    todo = [s for s in ids if s not in done]
-    if hasattr(method, "setup") and todo:
-        method.setup(device)
-    for sid in tqdm(todo, desc=f"{method.name} /{protocol.name} {source.split}", disable=not progress, unit="sample"):
-        row = dict(base, sample_id=sid)
-        row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
-        append_row(out, row)
+    with run_lock(pred_dir, out):
+        existing = read_rows(out, repair=True)
+        done = {r["sample_id"] for r in existing if _run_key(r) == key}
+        todo = [s for s in ids if s not in done]
+        if hasattr(method, "setup") and todo:
+            method.setup(device)
+        for sid in tqdm(todo, desc=f"{method.name} /{protocol.name} {source.split}", disable=not progress, unit="sample"):
+            row = dict(base, sample_id=sid)
+            row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
+            append_row(out, row)
     return [r for r in read_rows(out) if _run_key(r) == key]
 
 

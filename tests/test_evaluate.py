@@ -294,3 +294,34 @@ def test_unknown_split_and_cli(root, tmp_path, capsys):
     assert "did you mean 'callirewrite'" in capsys.readouterr().err
     assert main(["evaluate", "--method", "skeleton", "--split", "colected", "--data", str(root)]) == 2
     assert "unknown split 'colected'" in capsys.readouterr().err
+
+
+def test_a_second_run_on_the_same_results_file_is_refused_while_the_first_writes(root, tmp_path):
+    # Two processes appending to one JSONL would duplicate rows; the second is refused with
+    # a message naming the file and the parallel alternative, and the first finishes intact.
+    env = _slow_method_env(tmp_path)
+    cmd = [sys.executable, "-m", "callibench.cli", "evaluate", "--method", "slow-skeleton", "--split", "collected",
+           "--protocol", "m", "--data", str(root), "--out", str(tmp_path / "r"), "--quiet"]
+    f = tmp_path / "r" / "slow-skeleton__callibench-demo__collected__m.jsonl"
+    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (f.exists() and f.read_bytes().count(b"\n") >= 1):
+        time.sleep(0.05)
+    second = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
+    assert first.wait(timeout=120) == 0
+    assert second.returncode == 2, second.stderr
+    assert f.name in second.stderr and "--shard" in second.stderr and "Traceback" not in second.stderr
+    rows = read_rows(f)
+    assert len(rows) == 5 and len({r["sample_id"] for r in rows}) == 5 and check_results([f])[0] == []
+
+
+def test_run_lock_is_exclusive_and_released(tmp_path):
+    from callibench.atomic import run_lock
+    from callibench.errors import ResultsBusyError
+
+    with run_lock(tmp_path / "p", "x.jsonl"):
+        with pytest.raises(ResultsBusyError, match="x.jsonl is being written"):
+            with run_lock(tmp_path / "p", "x.jsonl"):
+                pass
+    with run_lock(tmp_path / "p", "x.jsonl"):  # released on exit
+        pass

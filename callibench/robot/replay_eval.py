@@ -56,7 +56,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_write_text
+from ..atomic import atomic_write_text, run_lock
 from ..evaluate import (
     RUN_KEY,
     SplitSource,
@@ -285,24 +285,25 @@ def replay_evaluate(
     base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
                     seed=seed, limit=limit, covered_ids=subset_ids)
     key = _key(base)
-    existing = [r for r in read_rows(out, repair=True) if _key(r) == key]
-    other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
-    if other:
-        raise ValueError(
-            f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
-            f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
-        )
-    done = {r["sample_id"] for r in existing}
-    todo = [s for s in ids if s not in done]
-    if todo:
-        if hasattr(method, "setup"):
-            method.setup(device)
-        scene = protocol.build_scene()
-        for sid in tqdm(todo, desc=f"{method.name} /robot {source.split}", disable=not progress, unit="sample"):
-            row = dict(base, sample_id=sid)
-            row.update(_replay_one(method, source, sid, protocol, scene, calibration, uses_ref, seed,
-                                   pred_dir, out.parent, subset_row))
-            append_row(out, row)
+    with run_lock(pred_dir, out):
+        existing = [r for r in read_rows(out, repair=True) if _key(r) == key]
+        other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
+        if other:
+            raise ValueError(
+                f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
+                f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
+            )
+        done = {r["sample_id"] for r in existing}
+        todo = [s for s in ids if s not in done]
+        if todo:
+            if hasattr(method, "setup"):
+                method.setup(device)
+            scene = protocol.build_scene()
+            for sid in tqdm(todo, desc=f"{method.name} /robot {source.split}", disable=not progress, unit="sample"):
+                row = dict(base, sample_id=sid)
+                row.update(_replay_one(method, source, sid, protocol, scene, calibration, uses_ref, seed,
+                                       pred_dir, out.parent, subset_row))
+                append_row(out, row)
     return [r for r in read_rows(out) if _key(r) == key]
 
 
