@@ -63,6 +63,7 @@ __all__ = [
     "synth_data_root",
     "check_results",
     "CONSISTENT_FIELDS",
+    "refuse_other_settings",
     "load_split",
     "load_image_folder",
     "image_to_coverage",
@@ -627,6 +628,7 @@ def evaluate(
     key = _run_key(base)
     with run_lock(pred_dir, out):
         existing = read_rows(out, repair=True)
+        refuse_other_settings(out, existing, base)
         done = {r["sample_id"] for r in existing if _run_key(r) == key}
         todo = [s for s in ids if s not in done]
         if hasattr(method, "setup") and todo:
@@ -636,6 +638,21 @@ def evaluate(
             row.update(_evaluate_one(method, source, sid, protocol, calibration, uses_ref, seed, pred_dir, out.parent))
             append_row(out, row)
     return [r for r in read_rows(out) if _run_key(r) == key]
+
+
+def refuse_other_settings(out: Path, existing: Sequence[dict[str, Any]], base: dict[str, Any]) -> None:
+    """A results file holds one run: rows of other settings (e.g. made by an older simulator
+    or protocol version) would make the file unreadable as one leaderboard line, so resuming
+    into it is refused with the fields that differ."""
+    fields = RUN_KEY + CONSISTENT_FIELDS
+    stale = next((r for r in existing if any(r.get(k) != base.get(k) for k in fields)), None)
+    if stale is None:
+        return
+    diff = [f"{k} {stale.get(k)!r} -> {base.get(k)!r}" for k in fields if stale.get(k) != base.get(k)]
+    raise ValueError(
+        f"{out} holds rows of another run ({'; '.join(diff)}): they cannot be resumed or mixed with this one. "
+        f"Write to another --out, or remove {out.name} and its .predictions folder to redo the run"
+    )
 
 
 def row_base(method: Any, source: "SplitSource", protocol: Any, *, calibration_name: str | None, calibration: Any,

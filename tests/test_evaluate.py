@@ -325,3 +325,18 @@ def test_run_lock_is_exclusive_and_released(tmp_path):
                 pass
     with run_lock(tmp_path / "p", "x.jsonl"):  # released on exit
         pass
+
+
+def test_resuming_into_rows_of_other_settings_is_refused(root, tmp_path):
+    # Rows made under another protocol version (e.g. an older simulator) must not count as
+    # done: the rerun is refused with the differing field, and the file is left as it was.
+    src = load_split("collected", root)
+    out = tmp_path / "sk.jsonl"
+    evaluate(get_method("skeleton"), src, ProtocolM(), out, limit=2, progress=False)
+    rows = read_rows(out)
+    rows[0]["protocol_version"] = "0"
+    out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    before = out.read_bytes()
+    with pytest.raises(ValueError, match=r"protocol_version '0' -> '1'.*another --out"):
+        evaluate(get_method("skeleton"), src, ProtocolM(), out, limit=3, progress=False)
+    assert out.read_bytes() == before

@@ -68,6 +68,7 @@ from ..evaluate import (
     score_prediction,
     append_row,
     read_rows,
+    refuse_other_settings,
     result_filename,
     save_prediction,
 )
@@ -293,6 +294,7 @@ def replay_evaluate(
                 f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
                 f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
             )
+        refuse_other_settings(out, existing, base)
         done = {r["sample_id"] for r in existing}
         todo = [s for s in ids if s not in done]
         if todo:
