@@ -565,8 +565,10 @@ def markdown_preamble(files: Sequence[Path], n_rows: int, base: Path | None = No
     names = [p.relative_to(base).as_posix() if base is not None and p.is_relative_to(base) else p.name for p in files]
     return ("# callibench leaderboard\n\n"
             f"Built by `callibench leaderboard` from {n_rows} stored result rows in {len(files)} files "
-            "(never by rerunning a method); the committed rows are rebuilt with `bash leaderboard/make.sh --rerun`, "
-            "the tables alone with `bash leaderboard/make.sh`.\n\n"
+            "(never by rerunning a method). The commands that made the committed rows are in "
+            "[COMMANDS.md](COMMANDS.md) (`bash leaderboard/make.sh --rerun`, `bash leaderboard/synth.sh ROOT`); "
+            "the tables alone are rebuilt with `bash leaderboard/make.sh`. Every method line paired against the "
+            "reference on the same samples: [comparisons.md](comparisons.md).\n\n"
             + "".join(f"- `{n}`\n" for n in names))
 
 
