@@ -6,7 +6,7 @@
 # rerunning methods). --rerun first remakes the runs that need no CalliTraj-synth root: the
 # demo root (15 synthetic logs, written on first use to $CALLIBENCH_DATA/demo or
 # ~/.cache/callibench/demo) and the simulator-rendered runs on the font script sets (/s on
-# the first 20 samples, robot replay on the default subset); the font /m runs draw no
+# all 200 samples, robot replay on the default subset); the font /m runs draw no
 # simulator ink and are kept. The CalliTraj-synth rows come from leaderboard/synth.sh ROOT.
 set -euo pipefail
 CB=${CB:-callibench}
@@ -25,7 +25,7 @@ if [[ "${1:-}" == "--rerun" ]]; then
   $CB replay --method oracle   --split collected --data "$DATA" --subset default --out leaderboard/results --quiet
   $CB replay --method skeleton --split collected --data "$DATA" --subset default --out leaderboard/results --quiet
   for s in regular running cursive clerical; do
-    $CB evaluate --method skeleton --split $s --protocol s --limit 20 --out leaderboard/results --quiet
+    $CB evaluate --method skeleton --split $s --protocol s --out leaderboard/results --quiet
     $CB replay --method skeleton --split $s --subset default --out leaderboard/results --quiet
   done
   R=leaderboard/results
