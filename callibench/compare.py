@@ -22,11 +22,12 @@ same metric versions; otherwise :class:`ValueError` names the field that differs
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+
+from .leaderboard import _TITLES, _finite, _group_key, _one, bootstrap_ci
 
 __all__ = ["MetricComparison", "Comparison", "paired_bootstrap_ci", "compare_rows", "to_markdown", "plot_pairs"]
 
@@ -57,8 +58,6 @@ def paired_bootstrap_ci(a: Sequence[float], b: Sequence[float], *, n_boot: int =
         raise ValueError("paired_bootstrap_ci needs at least one pair")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    from .leaderboard import bootstrap_ci
-
     # Resampling the pairs and averaging their differences is the bootstrap of the differences.
     return bootstrap_ci(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64), n_boot=n_boot, seed=seed,
                         level=level)
@@ -127,17 +126,6 @@ def _index(rows: Sequence[dict[str, Any]], name: str) -> dict[str, dict[str, Any
     return out
 
 
-def _one_value(rows: Sequence[dict[str, Any]], key: str, name: str) -> Any:
-    vals = {json.dumps(r.get(key), sort_keys=True) for r in rows}
-    if len(vals) > 1:
-        raise ValueError(f"run {name}: rows disagree on {key!r} ({', '.join(sorted(vals))}); it mixes runs")
-    return rows[0].get(key)
-
-
-def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _wilcoxon(d: np.ndarray) -> float | None:
     from scipy.stats import wilcoxon
 
@@ -166,7 +154,7 @@ def compare_rows(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, An
 
     ia, ib = _index(rows_a, "A"), _index(rows_b, "B")
     for key in SAME_FIELDS:
-        va, vb = _one_value(rows_a, key, "A"), _one_value(rows_b, key, "B")
+        va, vb = _one(rows_a, key, "run A"), _one(rows_b, key, "run B")
         if json.dumps(va, sort_keys=True) != json.dumps(vb, sort_keys=True):
             raise ValueError(f"runs are not comparable: {key!r} is {va!r} in A and {vb!r} in B")
     common = sorted(set(ia) & set(ib))
@@ -284,12 +272,6 @@ def plot_pairs(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]
 REFERENCE_METRICS = ("iou", "cldice", "psnr", "enc")
 
 
-def _line_key(r: dict[str, Any]) -> tuple:
-    rb = r.get("robot") if isinstance(r.get("robot"), dict) else {}
-    return (r.get("method"), r.get("protocol"), r.get("calibration") if r.get("output_kind") == "centerline" else None,
-            rb.get("arm"), rb.get("control_rate_hz"))
-
-
 def _family(protocol: Any) -> str:
     p = str(protocol)
     return "forward" if p.startswith("forward") else ("robot" if p == "robot" else "ink")
@@ -310,7 +292,7 @@ def reference_comparisons(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000,
     for r in rows:
         if _family(r.get("protocol")) == "forward":
             continue
-        by.setdefault((r.get("dataset"), r.get("split")), {}).setdefault(_line_key(r), []).append(r)
+        by.setdefault((r.get("dataset"), r.get("split")), {}).setdefault(_group_key(r), []).append(r)
     out: list[str] = []
     for (ds, split), lines in sorted(by.items(), key=lambda kv: (str(kv[0][0]), str(kv[0][1]))):
         refs = [k for k, v in lines.items() if v[0].get("is_reference")]
@@ -334,11 +316,9 @@ def reference_comparisons(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000,
                     cells.append(f"{m.diff:+.4f} [{m.diff_low:+.4f}, {m.diff_high:+.4f}] {mark}")
                 names = [m.metric for m in c.metrics]
                 if not table:
-                    from .leaderboard import _TITLES
-
                     arrows = [f"{_TITLES.get(n, n)}{' (' + get_metric(n).unit + ')' if get_metric(n).unit else ''} "
                               f"{'↑' if get_metric(n).higher_is_better else '↓'}" for n in names]
-                    table += [f"| line | reference | pairs (failed: line, ref) | " + " | ".join(f"Δ {a}" for a in arrows) + " |",
+                    table += ["| line | reference | pairs (failed: line, ref) | " + " | ".join(f"Δ {a}" for a in arrows) + " |",
                               "|---|---|---|" + "---|" * len(names)]
                 table.append(f"| {c.label_a} | {c.label_b} | {c.n_common} ({c.failed_a}, {c.failed_b}) | "
                              + " | ".join(cells) + " |")
