@@ -151,3 +151,181 @@ def dct2_basis(m: int, k: int | None = None) -> np.ndarray:
     phi = np.cos(np.pi * (n + 0.5) * j / m) * np.sqrt(2.0 / m)
     phi[:, 0] = np.sqrt(1.0 / m)
     return phi
+
+
+# ---------------------------------------------------------------------------------------------
+# Cumulative cubic B-spline on SE(3) (positions: cubic B-spline on R^3; rotations: the
+# cumulative form on SO(3) through the exponential map, Kim, Kim & Shin 1995). Written in torch
+# so that a learner can differentiate through it; :func:`se3_bspline` is the numpy face.
+# ---------------------------------------------------------------------------------------------
+
+# Cumulative basis B~_j(u) = sum_k C[j, k] u^k for j = 1, 2, 3 (B~_0 = 1):
+#   B~_1 = (5 + 3u - 3u^2 + u^3) / 6,  B~_2 = (1 + 3u + 3u^2 - 2u^3) / 6,  B~_3 = u^3 / 6.
+_CUM_BASIS = np.array([[5.0, 3.0, -3.0, 1.0], [1.0, 3.0, 3.0, -2.0], [0.0, 0.0, 0.0, 1.0]]) / 6.0
+# Ordinary uniform cubic basis B_j(u), j = 0..3, the same way:
+#   B_0 = (1 - u)^3 / 6, B_1 = (4 - 6u^2 + 3u^3) / 6, B_2 = (1 + 3u + 3u^2 - 3u^3) / 6, B_3 = u^3 / 6.
+_BASIS = np.array([[1.0, -3.0, 3.0, -1.0], [4.0, 0.0, -6.0, 3.0], [1.0, 3.0, 3.0, -3.0], [0.0, 0.0, 0.0, 1.0]]) / 6.0
+
+__all__ += ["quat_mul_torch", "quat_exp_torch", "quat_log_torch", "se3_bspline_torch", "se3_bspline"]
+
+
+def quat_mul_torch(a, b):
+    """Hamilton product a b of quaternions (..., 4) xyzw (torch), scipy's ``Rotation(a) * Rotation(b)``."""
+    import torch
+
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
+
+
+def quat_exp_torch(r):
+    """Rotation vectors r (..., 3), radians, -> unit quaternions (..., 4) xyzw with w >= 0 for |r| <= pi.
+
+    q = (sin(|r|/2) r/|r|, cos(|r|/2)); near |r| = 0 the series of sin(x/2)/x keeps it (and its
+    gradient) finite."""
+    import torch
+
+    th2 = (r * r).sum(-1, keepdim=True)
+    small = th2 < 1e-12
+    th = torch.sqrt(torch.where(small, torch.ones_like(th2), th2))
+    k = torch.where(small, 0.5 - th2 / 48.0, torch.sin(0.5 * th) / th)
+    w = torch.where(small, 1.0 - th2 / 8.0, torch.cos(0.5 * th))
+    return torch.cat([k * r, w], dim=-1)
+
+
+def quat_log_torch(q):
+    """Unit quaternions (..., 4) xyzw -> rotation vectors (..., 3), radians, of the shorter arc
+    (q and -q give the same vector, |r| <= pi): r = 2 atan2(|v|, |w|) v / |v| with v signed as w."""
+    import torch
+
+    v, w = q[..., :3], q[..., 3:]
+    sgn = torch.where(w < 0, -torch.ones_like(w), torch.ones_like(w))
+    v, w = v * sgn, w * sgn
+    s2 = (v * v).sum(-1, keepdim=True)
+    small = s2 < 1e-12
+    s = torch.sqrt(torch.where(small, torch.ones_like(s2), s2))
+    # 2 atan2(s, w) / s -> 2 / w (1 - s^2 / (3 w^2)) as s -> 0 (w -> 1 for a unit quaternion).
+    k = torch.where(small, 2.0 / w * (1.0 - s2 / (3.0 * w * w)), 2.0 * torch.atan2(s, w) / s)
+    return k * v
+
+
+def _pad_controls(pos, quat):
+    """Reflect one control pose past each end (P_-1 = 2 P_0 - P_1; R_-1 = R_0 Exp(-Log(R_0^-1 R_1)))
+    so that the spline starts at P_0, R_0 and ends at P_N-1, R_N-1 exactly."""
+    import torch
+
+    conj = torch.tensor([-1.0, -1.0, -1.0, 1.0], dtype=quat.dtype, device=quat.device)
+    p = torch.cat([2 * pos[..., :1, :] - pos[..., 1:2, :], pos, 2 * pos[..., -1:, :] - pos[..., -2:-1, :]], dim=-2)
+    d0 = quat_log_torch(quat_mul_torch(quat[..., :1, :] * conj, quat[..., 1:2, :]))
+    d1 = quat_log_torch(quat_mul_torch(quat[..., -2:-1, :] * conj, quat[..., -1:, :]))
+    q_first = quat_mul_torch(quat[..., :1, :], quat_exp_torch(-d0))
+    q_last = quat_mul_torch(quat[..., -1:, :], quat_exp_torch(d1))
+    return p, torch.cat([q_first, quat, q_last], dim=-2)
+
+
+def se3_bspline_torch(pos, quat, s, *, pad: bool = True):
+    """Uniform cumulative cubic B-spline on SE(3), evaluated at control-index times ``s`` (torch).
+
+    Args:
+        pos: (..., N, 3) control positions (any unit, e.g. mm), N >= 2 (N >= 4 without ``pad``).
+        quat: (..., N, 4) control orientations, unit quaternions xyzw (sign flips between
+            neighbours are resolved here, so q and -q give the same curve).
+        s: (K,) or (..., K) times in units of the knot spacing: control pose i sits at s = i.
+            Values outside the valid range are clamped to it.
+        pad: True (default): one reflected control pose is added past each end, so the curve
+            is defined on s in [0, N - 1] and passes exactly through the first and last control
+            pose. False: the plain spline, defined on s in [1, N - 2].
+
+    Returns:
+        ``(pos, quat)``: (..., K, 3) and (..., K, 4) unit quaternions, differentiable w.r.t.
+        ``pos`` and ``quat``. On segment i (s = i + u, u in [0, 1)), with controls i-1..i+2,
+
+            p(s) = sum_j B_j(u) P_{i-1+j},
+            R(s) = R_{i-1} prod_{j=1..3} Exp(B~_j(u) Log(R_{i+j-2}^-1 R_{i+j-1})),
+
+        B_j the uniform cubic basis and B~_j its cumulative sums. A cubic B-spline approximates,
+        it does not interpolate: at a knot, p(i) = (P_{i-1} + 4 P_i + P_{i+1}) / 6. Both parts
+        are C2 in s (position to its second derivative; orientation to angular acceleration).
+    """
+    import torch
+
+    if pos.shape[-1] != 3 or quat.shape[-1] != 4 or pos.shape[:-1] != quat.shape[:-1]:
+        raise ValueError(f"pos must be (..., N, 3) and quat (..., N, 4) with the same N; got {tuple(pos.shape)} and {tuple(quat.shape)}")
+    N = pos.shape[-2]
+    if N < (2 if pad else 4):
+        raise ValueError(f"the SE(3) spline needs at least {2 if pad else 4} control poses{'' if pad else ' without padding'}, got {N}")
+    quat = quat / torch.linalg.norm(quat, dim=-1, keepdim=True)
+    # Sign continuity (q_i . q_{i-1} >= 0), so that q_{i-1} Exp(...) stays on one sheet of S^3.
+    dots = (quat[..., 1:, :] * quat[..., :-1, :]).sum(-1)
+    flips = torch.cumprod(torch.where(dots < 0, -torch.ones_like(dots), torch.ones_like(dots)), dim=-1)
+    quat = torch.cat([quat[..., :1, :], quat[..., 1:, :] * flips[..., None]], dim=-2)
+    if pad:
+        pos, quat = _pad_controls(pos, quat)
+        s = s + 1.0
+    n = pos.shape[-2]
+    s = torch.as_tensor(s, dtype=pos.dtype, device=pos.device)
+    s = s.clamp(1.0, n - 2.0)
+    i = torch.floor(s).clamp(max=n - 3).long()  # segment index: controls i-1 .. i+2
+    u = (s - i.to(s.dtype))[..., None]  # (..., K, 1)
+    powers = torch.cat([torch.ones_like(u), u, u * u, u * u * u], dim=-1)  # (..., K, 4)
+    B = powers @ torch.as_tensor(_BASIS, dtype=pos.dtype, device=pos.device).T  # (..., K, 4)
+    Bc = powers @ torch.as_tensor(_CUM_BASIS, dtype=pos.dtype, device=pos.device).T  # (..., K, 3)
+
+    batch = pos.shape[:-2]
+    K = s.shape[-1]
+    i = i.expand(*batch, K) if i.ndim == 1 else i
+
+    def take(x, off):  # x (..., n, D) -> rows i + off: (..., K, D)
+        idx = (i + off)[..., None].expand(*i.shape, x.shape[-1])
+        return torch.gather(x, -2, idx)
+
+    p_out = sum(B[..., j : j + 1] * take(pos, j - 1) for j in range(4))
+    conj = torch.tensor([-1.0, -1.0, -1.0, 1.0], dtype=quat.dtype, device=quat.device)
+    # Relative rotations d_k = Log(R_{k-1}^-1 R_k) for k = 1..n-1, stored at index k.
+    d = quat_log_torch(quat_mul_torch(quat[..., :-1, :] * conj, quat[..., 1:, :]))
+    d = torch.cat([torch.zeros_like(d[..., :1, :]), d], dim=-2)
+    q_out = take(quat, -1)
+    for j in range(1, 4):
+        q_out = quat_mul_torch(q_out, quat_exp_torch(Bc[..., j - 1 : j] * take(d, j - 1)))
+    q_out = q_out / torch.linalg.norm(q_out, dim=-1, keepdim=True)
+    return p_out, q_out
+
+
+def se3_bspline(
+    pos: np.ndarray, quat: np.ndarray, t: np.ndarray, *, t0: float = 0.0, dt: float = 1.0, pad: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluate the cumulative cubic SE(3) B-spline of control poses at times ``t`` (numpy, float64).
+
+    Args:
+        pos: (N, 3) control positions, mm. quat: (N, 4) unit quaternions xyzw.
+        t: (K,) query times, s; control pose i sits at t0 + i dt (uniform knots).
+        t0: time of the first control pose, s. dt: knot spacing, s (> 0).
+        pad: see :func:`se3_bspline_torch` (True: the curve spans [t0, t0 + (N-1) dt] and starts and
+            ends exactly at the first and last control pose; times outside are clamped).
+
+    Returns:
+        (K, 3) positions, mm, and (K, 4) unit quaternions xyzw (sign-continuous along t when the
+        controls are). The spline approximates the interior control poses (it does not pass
+        through them): see :func:`se3_bspline_torch`.
+    """
+    import torch
+
+    if not dt > 0:
+        raise ValueError(f"dt must be > 0 s, got {dt}")
+    pos = np.asarray(pos, dtype=np.float64)
+    quat = normalize_quat(quat, name="quat")
+    if pos.ndim != 2 or pos.shape[1] != 3 or quat.shape != (len(pos), 4):
+        raise ValueError(f"pos must be (N, 3) mm and quat (N, 4) xyzw; got {pos.shape} and {quat.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("pos has non-finite values")
+    s = (np.asarray(t, dtype=np.float64).reshape(-1) - t0) / dt
+    p, q = se3_bspline_torch(torch.from_numpy(pos), torch.from_numpy(quat), torch.from_numpy(s), pad=pad)
+    return p.numpy(), q.numpy()
