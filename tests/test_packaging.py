@@ -18,6 +18,9 @@ def wheel(tmp_path_factory):
         capture_output=True, text=True, timeout=600,
     )
     assert r.returncode == 0, r.stderr
+    # Deprecated licence tables and undeclared data folders print pages of warnings on every
+    # install; the packaging must stay clean.
+    assert "BuildBackendWarning" not in r.stdout + r.stderr, r.stdout + r.stderr
     (whl,) = out.glob("callibench-*.whl")
     return whl
 
@@ -27,6 +30,8 @@ def test_wheel_layout(wheel):
     assert "callibench/baselines/__init__.py" in names
     assert not any(n.startswith("baselines/") for n in names)
     assert "callibench/data/mcap_io.py" in names
+    assert "callibench/assets/enc/model.safetensors" in names
+    assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
     ep = next(n for n in names if n.endswith("entry_points.txt"))
     assert "callibench = callibench.cli:main" in zipfile.ZipFile(wheel).read(ep).decode()
 
