@@ -232,7 +232,8 @@ def test_registry_specs_are_consistent() -> None:
         assert spec.version
         d = spec.to_dict()
         assert d["name"] == name and d["version"] == spec.version
-    assert [s.name for s in metrics_of_kind("image")] == ["iou", "cldice", "psnr", "enc"]
+    assert [s.name for s in metrics_of_kind("image", extras=False)] == ["iou", "cldice", "psnr", "enc"]
+    assert [s.name for s in metrics_of_kind("image")] == ["iou", "cldice", "psnr", "enc", "boundary_f", "width_profile"]
     assert METRICS["rmse"].to_dict()["range"] == [0.0, None]
     assert METRICS["orientation_mae"].optional and not METRICS["rmse"].optional
     with pytest.raises(ValueError, match="kind"):

@@ -1,7 +1,8 @@
 """callibench.metrics: image and trajectory metrics and their registry.
 
 Image metrics (coverage images, float H x W in [0, 1], 1 = ink):
-:func:`iou`, :func:`cldice`, :func:`psnr`, :func:`enc` (encoder similarity).
+:func:`iou`, :func:`cldice`, :func:`psnr`, :func:`enc` (encoder similarity); extras beyond
+the paper: :func:`boundary_f`, :func:`width_profile_error`.
 Trajectory metrics (Sec. IV-D of the paper): :func:`xyz_cosine`, :func:`rmse`,
 :func:`frechet`, :func:`orientation_mae`.
 Registry: :data:`METRICS`, :func:`get_metric`, :class:`MetricSpec`.
@@ -9,11 +10,13 @@ Exact definitions: ``docs/metrics.md``.
 """
 
 from .alignment import DEFAULT_N_POINTS, PreparedPaths, kabsch, prepare_paths, resample_path
+from .boundary import boundary_f
 from .enc import ENC_VERSION, EncWeightsMissing, enc
 from .frechet import discrete_frechet
 from .image import DEFAULT_THRESHOLD, PSNR_CAP_DB, binarize, cldice, iou, psnr
-from .registry import METRICS, MetricSpec, get_metric, metrics_of_kind
+from .registry import METRICS, MetricSpec, get_metric, metrics_of_kind, paper_metrics_of_kind
 from .trajectory import frechet, orientation_mae, rmse, xyz_cosine
+from .width_profile import width_profile_error
 
 __all__ = [
     "DEFAULT_N_POINTS",
@@ -25,6 +28,7 @@ __all__ = [
     "MetricSpec",
     "PreparedPaths",
     "binarize",
+    "boundary_f",
     "cldice",
     "discrete_frechet",
     "enc",
@@ -34,9 +38,11 @@ __all__ = [
     "kabsch",
     "metrics_of_kind",
     "orientation_mae",
+    "paper_metrics_of_kind",
     "prepare_paths",
     "psnr",
     "resample_path",
     "rmse",
+    "width_profile_error",
     "xyz_cosine",
 ]

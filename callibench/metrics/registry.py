@@ -4,6 +4,10 @@ Each metric is one :class:`MetricSpec`. A result row records every metric's valu
 under ``spec.name`` and its ``spec.version``; a change to a definition, a default
 parameter or an implementation that moves any value bumps the version. Adding a
 metric is one more entry in ``_SPECS``.
+
+Metrics flagged ``extra`` go beyond the paper (boundary-F, width-profile error): every
+evaluation scores them and the leaderboard's "All metrics" table shows them, but the
+paper-layout tables (I-IV) leave them out (:func:`paper_metrics_of_kind`).
 """
 
 from __future__ import annotations
@@ -14,9 +18,11 @@ from dataclasses import dataclass
 from typing import Any, Callable, Literal
 
 from . import image, trajectory
+from .boundary import boundary_f
 from .enc import ENC_VERSION, enc
+from .width_profile import width_profile_error
 
-__all__ = ["MetricSpec", "METRICS", "get_metric", "metrics_of_kind"]
+__all__ = ["MetricSpec", "METRICS", "get_metric", "metrics_of_kind", "paper_metrics_of_kind"]
 
 Kind = Literal["image", "trajectory"]
 
@@ -35,6 +41,10 @@ class MetricSpec:
         kind: ``"image"`` (coverage images) or ``"trajectory"`` (paths).
         description: one line for tables and ``--help``.
         optional: True when ``fn`` may return ``None`` (not applicable; a dash in tables).
+        extra: True for a metric beyond the paper: scored and listed in "All metrics", never
+            a column of the paper-layout tables.
+        takes_canvas: True when ``fn`` accepts ``canvas=`` (a Canvas) to convert pixels to mm;
+            callers that know the sample's canvas pass it.
     """
 
     name: str
@@ -46,6 +56,8 @@ class MetricSpec:
     kind: Kind
     description: str
     optional: bool = False
+    extra: bool = False
+    takes_canvas: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.range
@@ -73,6 +85,7 @@ class MetricSpec:
             "kind": self.kind,
             "description": self.description,
             "optional": self.optional,
+            "extra": self.extra,
         }
 
 
@@ -93,6 +106,11 @@ _SPECS: tuple[MetricSpec, ...] = (
                "discrete Frechet distance after 3-D Kabsch alignment, 256 points"),
     MetricSpec("orientation_mae", trajectory.orientation_mae, "deg", False, (0.0, 180.0), "1", "trajectory",
                "mean geodesic orientation error after the alignment's rotation", optional=True),
+    MetricSpec("boundary_f", boundary_f, "", True, (0.0, 1.0), "1", "image",
+               "extra: boundary F-score of ink regions (coverage >= 0.5) at a 2 px tolerance (DAVIS)", extra=True),
+    MetricSpec("width_profile", width_profile_error, "mm", False, (0.0, math.inf), "1", "image",
+               "extra: mean |local stroke width difference| along the reference skeleton (2 x EDT)",
+               extra=True, takes_canvas=True),
 )
 
 #: Every registered metric by name, in table order.
@@ -114,8 +132,16 @@ def get_metric(name: str) -> MetricSpec:
     raise ValueError(f"unknown metric {name!r}{hint} (registered: {', '.join(METRICS)})")
 
 
-def metrics_of_kind(kind: Kind) -> list[MetricSpec]:
-    """All registered metrics of one kind (``"image"`` or ``"trajectory"``), in table order."""
+def metrics_of_kind(kind: Kind, *, extras: bool = True) -> list[MetricSpec]:
+    """Registered metrics of one kind (``"image"`` or ``"trajectory"``), in table order.
+
+    ``extras=False`` leaves out the metrics flagged ``extra`` (beyond the paper)."""
     if kind not in ("image", "trajectory"):
         raise ValueError(f"kind must be 'image' or 'trajectory', got {kind!r}")
-    return [s for s in METRICS.values() if s.kind == kind]
+    return [s for s in METRICS.values() if s.kind == kind and (extras or not s.extra)]
+
+
+def paper_metrics_of_kind(kind: Kind) -> list[str]:
+    """Names of the paper's metrics of one kind (no extras), in table order: the columns of
+    the paper-layout tables."""
+    return [s.name for s in metrics_of_kind(kind, extras=False)]
