@@ -1,0 +1,1 @@
+"""callibench.eval: the evaluation core (splits, runner, results, checks, scale card)."""
