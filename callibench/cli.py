@@ -23,6 +23,7 @@ COMMAND_MODULES: list[str] = [
     "callibench.data.font_commands",
     "callibench.data.convert_commands",
     "callibench.data.synth_commands",
+    "callibench.data.export_commands",
     "callibench.robot.commands",
     "callibench.eval_commands",
     "callibench.sim.commands",
