@@ -11,7 +11,16 @@ where e_k stacks the tip position error (mm) and the brush orientation error (ro
 vector, rad) from the pose at q_{k-1} to the target pose at step k, both in the world
 frame, and W = diag(1, 1, 1, w_r, w_r, w_r) with w_r in mm/rad. J is MuJoCo's site
 Jacobian (mj_jacSite) at the ``tcp`` site, position rows in mm/rad. The problem is
-built once in cvxpy with Parameters (DPP) and re-solved every step (Clarabel by default, OSQP on request).
+built once in cvxpy with Parameters (DPP) (Clarabel by default, OSQP on request).
+
+Fast path (default, ``plan(..., fast=True)``): the objective is strictly convex (damping > 0),
+so when the unconstrained minimiser dq* = (A^T A + damping I)^-1 A^T b lies inside the box it
+IS the QP's optimum; that closed form (a 6x6 solve) is taken, and cvxpy is called only for the
+steps where dq* leaves the box (a bound is active). The pose and Jacobian at q_k serve both the
+residual of step k and the linearisation of step k + 1 (one kinematics pass per step). The
+reference path (``fast=False``) solves the cvxpy QP at every step with two kinematics passes
+and scipy's rotation-vector conversion, as before; both give the same joints to within the QP
+solver's tolerance (tests/test_robot_ik_fast.py).
 
 After each step the pose at q_k is compared with the target: a residual above the
 tolerance marks the step ``joint_limit`` when a position bound is active and the target is
@@ -31,7 +40,20 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..trajectory import Trajectory
-from .scene import MM_PER_M, Scene
+from .kinematics import (
+    MIN_LINK_HEIGHT_M,
+    MM_PER_M,
+    IKParams,
+    _weighted,
+    dls_step,
+    pose_error,
+    solve_pose,
+    solve_pose_multistart,
+    tcp_jacobian,
+    weighted_error,
+)
+from .kinematics import wrap_q as _wrap_q  # noqa: F401  (kept importable under its old name)
+from .scene import Scene
 
 __all__ = [
     "IKParams",
@@ -44,168 +66,41 @@ __all__ = [
     "tcp_jacobian",
     "pose_error",
     "dls_step",
+    "box_qp_closed_form",
     "STEP_STATUSES",
+    "MIN_LINK_HEIGHT_M",
 ]
 
-# Arm body origins (elbow, wrists) stay this far above the table in a chosen configuration (m):
-# the UR5e's links are ~0.05 m in radius, and the scene has no collisions to stop them.
-MIN_LINK_HEIGHT_M = 0.08
 STEP_STATUSES = ("ok", "unreachable", "too_fast", "joint_limit", "infeasible")
+# Solver status of a step solved in closed form (the unconstrained optimum was inside the box).
+CLOSED_FORM = "closed_form"
+_SOLVED = ("optimal", "optimal_inaccurate", CLOSED_FORM)
 
 
-@dataclass(frozen=True)
-class IKParams:
-    """Differential IK settings.
+def box_qp_closed_form(A: np.ndarray, b: np.ndarray, damping: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """The optimum dq (n,) of min ||A dq - b||^2 + damping ||dq||^2 subject to lo <= dq <= hi
+    when no bound is active, else None.
 
-    Attributes:
-        control_rate_hz: IK and servo set-point rate, Hz (UR's servoj runs at up to 500 Hz;
-            100 Hz keeps one QP per 10 ms, fast enough for writing speeds of ~100 mm/s).
-        rot_weight_mm_per_rad: w_r, how many mm of tip error one radian of orientation error
-            is worth (100 mm/rad: 1 degree ~ 1.7 mm).
-        damping: Tikhonov damping on dq, mm^2/rad^2 (J's singular values are ~100-800 mm/rad,
-            so 1.0 biases a step by < 1e-4 away from singularities and bounds it near them).
-        limit_margin_rad: distance kept from the joint position limits, rad.
-        speed_fraction: the plan's joint speeds stay below this fraction of the limits, leaving
-            the servos headroom to overshoot without exceeding the real limit.
-        pos_tol_mm, rot_tol_deg: a step whose residual exceeds either is reported (mm, degrees).
-        solver: cvxpy solver name, "CLARABEL" (interior point, default) or "OSQP" (ADMM).
-    """
-
-    control_rate_hz: float = 100.0
-    rot_weight_mm_per_rad: float = 100.0
-    damping: float = 1.0
-    limit_margin_rad: float = 1e-3
-    speed_fraction: float = 0.9
-    pos_tol_mm: float = 1.0
-    rot_tol_deg: float = 2.0
-    solver: str = "CLARABEL"
-
-    def __post_init__(self) -> None:
-        if not self.control_rate_hz > 0:
-            raise ValueError(f"control_rate_hz must be > 0 Hz, got {self.control_rate_hz}")
-        if self.solver not in ("OSQP", "CLARABEL"):
-            raise ValueError(f"solver must be 'OSQP' or 'CLARABEL', got {self.solver!r}")
+    With damping > 0 the objective is strictly convex, so the unconstrained minimiser
+    (A^T A + damping I)^-1 A^T b is the constrained optimum whenever it lies in the box."""
+    H = A.T @ A
+    H[np.diag_indices_from(H)] += damping
+    dq = np.linalg.solve(H, A.T @ b)
+    if np.all(dq >= lo) and np.all(dq <= hi):
+        return dq
+    return None
 
 
-def tcp_jacobian(scene: Scene, data: object | None = None) -> np.ndarray:
-    """The tip Jacobian (6, n) in the world frame at the current kinematics: rows 0-2
-    position in m/rad, rows 3-5 angular velocity in rad/rad (mj_jacSite)."""
-    import mujoco
-
-    d = scene.data if data is None else data
-    jp = np.zeros((3, scene.model.nv))
-    jr = np.zeros((3, scene.model.nv))
-    mujoco.mj_jacSite(scene.model, d, jp, jr, scene.tcp_site)
-    return np.vstack([jp[:, scene.dof_adr], jr[:, scene.dof_adr]])
-
-
-def pose_error(p_des: np.ndarray, R_des: np.ndarray, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Error from pose (p, R) to (p_des, R_des): position (3,) in the units of p, rotation vector (3,) rad
-    of R_des R^T (world frame)."""
-    return p_des - p, Rotation.from_matrix(R_des @ R.T).as_rotvec()
-
-
-def _weighted(scene: Scene, params: IKParams, data: object, p_des: np.ndarray, R_des: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """(A (6, n), b (6,), pos error mm, rot error deg) at the current kinematics of ``data``."""
+def _weighted_scipy(scene: Scene, params: IKParams, data: object, p_des: np.ndarray, R_des: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The reference path's linearisation: as :func:`kinematics._weighted`, with scipy's
+    matrix -> rotation vector conversion (the code before the fast path)."""
     p, R = scene.tcp_world(data)
-    ep, er = pose_error(p_des, R_des, p, R)
+    ep, er = p_des - p, Rotation.from_matrix(R_des @ R.T).as_rotvec()
     J = tcp_jacobian(scene, data)
     w = params.rot_weight_mm_per_rad
     A = np.vstack([J[:3] * MM_PER_M, J[3:] * w])
     b = np.concatenate([ep * MM_PER_M, er * w])
     return A, b, float(np.linalg.norm(ep) * MM_PER_M), float(np.degrees(np.linalg.norm(er)))
-
-
-def dls_step(A: np.ndarray, b: np.ndarray, damping: float) -> np.ndarray:
-    """Plain damped least squares: dq = A^T (A A^T + damping I)^-1 b (no limits)."""
-    return A.T @ np.linalg.solve(A @ A.T + damping * np.eye(A.shape[0]), b)
-
-
-def _wrap_q(scene: Scene, q: np.ndarray) -> np.ndarray:
-    """Wrap angles to (-pi, pi] where the joint range allows it, leaving room to turn either way."""
-    w = (q + np.pi) % (2 * np.pi) - np.pi
-    ok = (w >= scene.lower) & (w <= scene.upper)
-    return np.where(ok, w, q)
-
-
-def solve_pose(
-    scene: Scene,
-    pos_mm: np.ndarray,
-    quat: np.ndarray,
-    q0: np.ndarray,
-    *,
-    params: IKParams = IKParams(),
-    iters: int = 300,
-    tol_mm: float = 1e-3,
-    tol_deg: float = 1e-3,
-    data: object | None = None,
-) -> tuple[np.ndarray, bool, tuple[float, float]]:
-    """Static IK for one paper-frame pose (mm, xyzw) from joints ``q0`` (n,) rad by damped
-    least squares clipped to the joint limits.
-
-    Returns (q (n,), converged, (position error mm, orientation error deg)).
-    """
-    import mujoco
-
-    d = data if data is not None else mujoco.MjData(scene.model)
-    p_des, R_des = scene.paper_to_world(np.asarray(pos_mm, float), np.asarray(quat, float))
-    lo, hi = scene.lower + params.limit_margin_rad, scene.upper - params.limit_margin_rad
-    q = np.clip(np.asarray(q0, float).copy(), lo, hi)
-    err = (np.inf, np.inf)
-    for _ in range(iters):
-        scene.set_q(q, d)
-        A, b, e_mm, e_deg = _weighted(scene, params, d, p_des, R_des)
-        err = (e_mm, e_deg)
-        if e_mm < tol_mm and e_deg < tol_deg:
-            return q, True, err
-        dq = dls_step(A, b, params.damping)
-        step = np.abs(dq).max()
-        if step > 0.3:  # keep far-away solves inside the region where the linearisation holds
-            dq *= 0.3 / step
-        q = np.clip(q + dq, lo, hi)
-    scene.set_q(q, d)
-    _, _, e_mm, e_deg = _weighted(scene, params, d, p_des, R_des)
-    return q, bool(e_mm < tol_mm and e_deg < tol_deg), (e_mm, e_deg)
-
-
-def _seeds(n: int) -> list[np.ndarray]:
-    """Elbow-up / elbow-down, wrist-flipped seeds around the base (UR-style arms)."""
-    out = []
-    for pan in np.linspace(-np.pi, np.pi, 6, endpoint=False):
-        for lift, elbow in ((-np.pi / 2, np.pi / 2), (-np.pi / 2, -np.pi / 2), (-np.pi / 4, np.pi / 2), (-3 * np.pi / 4, -np.pi / 2)):
-            for w2 in (np.pi / 2, -np.pi / 2):
-                q = np.zeros(n)
-                q[:6] = [pan, lift, elbow, -np.pi / 2, w2, 0.0][: min(n, 6)]
-                out.append(q)
-    return out
-
-
-def solve_pose_multistart(
-    scene: Scene, pos_mm: np.ndarray, quat: np.ndarray, *, params: IKParams = IKParams()
-) -> tuple[np.ndarray, bool, tuple[float, float]]:
-    """Static IK from a fixed set of seeds; among converged solutions with the elbow and wrists
-    at least MIN_LINK_HEIGHT_M above the table, picks the one farthest from singularity
-    (largest smallest singular value of the weighted Jacobian).
-    Returns (q, converged, (pos error mm, rot error deg)) like :func:`solve_pose`."""
-    import mujoco
-
-    d = mujoco.MjData(scene.model)
-    best, best_score, best_fail = None, -np.inf, None
-    for seed in _seeds(len(scene.arm.joint_names)):
-        q, ok, err = solve_pose(scene, pos_mm, quat, seed, params=params, iters=150, data=d)
-        if ok:
-            q = _wrap_q(scene, q)
-            scene.set_q(q, d)
-            if scene.min_link_height(d) < MIN_LINK_HEIGHT_M:
-                continue
-            J = tcp_jacobian(scene, d)
-            A = np.vstack([J[:3] * MM_PER_M, J[3:] * params.rot_weight_mm_per_rad])
-            score = float(np.linalg.svd(A, compute_uv=False)[-1])
-            if score > best_score:
-                best, best_score = (q, True, err), score
-        elif best_fail is None or err[0] < best_fail[2][0]:
-            best_fail = (q, False, err)
-    return best if best is not None else best_fail
 
 
 class DiffIKQP:
@@ -261,8 +156,9 @@ class IKResult:
         pos_err_mm: (K,) tip position residual at each step, mm.
         rot_err_deg: (K,) brush orientation residual at each step, degrees.
         status: (K,) one of STEP_STATUSES per step.
-        solver_status: (K,) the cvxpy status per step ("static" for step 0).
-        solve_s: (K,) wall time of each step's QP solve, s.
+        solver_status: (K,) the cvxpy status per step ("static" for step 0, "closed_form" for a
+            step whose unconstrained optimum was inside the bounds, solved without cvxpy).
+        solve_s: (K,) wall time of each step's QP solve (closed form or cvxpy), s.
         params: the IK settings used.
     """
 
@@ -290,6 +186,8 @@ class IKResult:
             "residual_position_mm": {"mean": float(np.mean(self.pos_err_mm)), "max": float(np.max(self.pos_err_mm))},
             "residual_orientation_deg": {"mean": float(np.mean(self.rot_err_deg)), "max": float(np.max(self.rot_err_deg))},
             "qp_solver": self.params.solver,
+            "qp_steps": {"closed_form": sum(s == CLOSED_FORM for s in self.solver_status[1:]),
+                         "cvxpy": sum(s not in ("static", CLOSED_FORM) for s in self.solver_status[1:])},
             "qp_ms_per_step": {"mean": float(np.mean(self.solve_s[1:]) * 1e3) if len(self.t) > 1 else 0.0,
                                "max": float(np.max(self.solve_s[1:]) * 1e3) if len(self.t) > 1 else 0.0},
             "params": asdict(self.params),
@@ -302,7 +200,7 @@ class IKResult:
                 "max_position_mm": float(self.pos_err_mm[idx].max()) if len(idx) else 0.0,
                 "max_orientation_deg": float(self.rot_err_deg[idx].max()) if len(idx) else 0.0,
             }
-        bad = [s for s in self.solver_status[1:] if s not in ("optimal", "optimal_inaccurate")]
+        bad = [s for s in self.solver_status[1:] if s not in _SOLVED]
         out["solver_failures"] = {s: bad.count(s) for s in sorted(set(bad))}
         return out
 
@@ -325,13 +223,16 @@ def _check_finite(traj: Trajectory) -> None:
             raise ValueError(f"trajectory {name} is not finite at frame {int(np.argmax(bad))}; the arm cannot replay it")
 
 
-def plan(scene: Scene, traj: Trajectory, params: IKParams = IKParams(), *, q_start: np.ndarray | None = None) -> IKResult:
+def plan(scene: Scene, traj: Trajectory, params: IKParams = IKParams(), *, q_start: np.ndarray | None = None,
+         fast: bool = True) -> IKResult:
     """Differential IK of ``traj`` (paper frame, mm, xyzw) at ``params.control_rate_hz``.
 
     Step 0 is a static solve from ``q_start`` (default the scene's home configuration,
     falling back to multistart), so the arm starts at the first pose; every later step is
-    one QP (see the module docstring). Returns an :class:`IKResult`; never raises for an
-    unreachable pose (it is reported), raises ValueError for non-finite input.
+    one QP (see the module docstring): in closed form where no bound is active and through
+    cvxpy otherwise (``fast=True``), or through cvxpy at every step (``fast=False``, the
+    reference path). Returns an :class:`IKResult`; never raises for an unreachable pose (it
+    is reported), raises ValueError for non-finite input.
     """
     import mujoco
 
@@ -360,20 +261,35 @@ def plan(scene: Scene, traj: Trajectory, params: IKParams = IKParams(), *, q_sta
     if err[0] > params.pos_tol_mm or err[1] > params.rot_tol_deg:
         status[0] = "unreachable"
 
-    qp = DiffIKQP(n, params.damping, params.solver)
+    # The cvxpy problem (and cvxpy's ~1 s import) only when a step needs it.
+    qp = None if fast else DiffIKQP(n, params.damping, params.solver)
     lo_lim = scene.lower + params.limit_margin_rad
     hi_lim = scene.upper - params.limit_margin_rad
+    vmax = params.speed_fraction * scene.vel_limit
     dts = np.diff(target.t)
+    if fast:  # pose and Jacobian at q_{k-1}, carried from the end of the previous step
+        scene.set_q(q[0], d)
+        p_cur, R_cur = scene.tcp_world(d)
+        J_cur = tcp_jacobian(scene, d)
     for k in range(1, K):
         qk = q[k - 1]
-        scene.set_q(qk, d)
-        A, b, _, _ = _weighted(scene, params, d, p_des[k], R_des[k])
-        vstep = params.speed_fraction * scene.vel_limit * dts[k - 1]
+        if fast:
+            A, b, _, _ = weighted_error(params, p_cur, R_cur, J_cur, p_des[k], R_des[k])
+        else:
+            scene.set_q(qk, d)
+            A, b, _, _ = _weighted_scipy(scene, params, d, p_des[k], R_des[k])
+        vstep = vmax * dts[k - 1]
         lo = np.maximum(lo_lim - qk, -vstep)
         hi = np.minimum(hi_lim - qk, vstep)
         lo = np.minimum(lo, hi)  # q is kept inside the limits, so this only guards rounding
         t0 = time.perf_counter()
-        dq, st = qp.solve(A, b, lo, hi)
+        dq = box_qp_closed_form(A, b, params.damping, lo, hi) if fast else None
+        if dq is not None:
+            st = CLOSED_FORM
+        else:
+            if qp is None:
+                qp = DiffIKQP(n, params.damping, params.solver)
+            dq, st = qp.solve(A, b, lo, hi)
         solve_s[k] = time.perf_counter() - t0
         solver_status.append(st)
         if dq is None:
@@ -382,7 +298,12 @@ def plan(scene: Scene, traj: Trajectory, params: IKParams = IKParams(), *, q_sta
         else:
             q[k] = np.clip(qk + dq, lo_lim, hi_lim)
         scene.set_q(q[k], d)
-        _, _, pos_err[k], rot_err[k] = _weighted(scene, params, d, p_des[k], R_des[k])
+        if fast:
+            p_cur, R_cur = scene.tcp_world(d)
+            J_cur = tcp_jacobian(scene, d)
+            _, _, pos_err[k], rot_err[k] = weighted_error(params, p_cur, R_cur, J_cur, p_des[k], R_des[k])
+        else:
+            _, _, pos_err[k], rot_err[k] = _weighted_scipy(scene, params, d, p_des[k], R_des[k])
         if status[k] == "ok" and (pos_err[k] > params.pos_tol_mm or rot_err[k] > params.rot_tol_deg):
             # Why: a target the arm could hold (a static solve from here converges) but not get
             # to in one step is too fast; one it cannot hold at all is out of reach.

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..geometry import matrix_to_quat, quat_to_matrix
 from .arm import BUILTIN_NAME, UR5E_SPEC, ArmSpec, builtin_ur5e_mjcf
+from .kinematics import MM_PER_M, solve_pose_multistart
 
 __all__ = [
     "BrushTool",
@@ -34,10 +35,10 @@ __all__ = [
     "build_scene",
     "menagerie_model_path",
     "MENAGERIE_ENV",
+    "MM_PER_M",
 ]
 
 MENAGERIE_ENV = "MENAGERIE_ROOT"
-MM_PER_M = 1000.0
 
 # Published speed limits of menagerie arms this module knows (rad/s per joint). Menagerie
 # MJCF carries positions limits but no speed limits. UR5e: technical specifications, 180 deg/s.
@@ -222,10 +223,8 @@ class Scene:
     @property
     def home_q(self) -> np.ndarray:
         """Joint angles (n,) rad with the brush vertical at the cell centre, 5 mm above the paper
-        (solved once by :func:`callibench.robot.ik.solve_pose_multistart`)."""
+        (solved once by :func:`callibench.robot.kinematics.solve_pose_multistart`)."""
         if self._home is None:
-            from .ik import solve_pose_multistart
-
             c = self.placement.cell_mm / 2.0
             q, ok, _ = solve_pose_multistart(self, np.array([c, c, 5.0]), np.array([0.0, 0.0, 0.0, 1.0]))
             if not ok:
