@@ -41,6 +41,14 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--data-note", default="", help="a note on the data recorded in the checkpoint (e.g. how the root was made)")
     p.add_argument("--val-split", default="val", help="split whose teacher loss is logged every 10 epochs ('' to skip)")
     p.add_argument("--eval-split", default="collected", help="split for the ink fidelity report ('' to skip)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="training device (default cpu)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="stop after this many optimiser steps (a later run on the same --out resumes)")
+    p.add_argument("--checkpoint-every", type=int, default=200, help="steps between resumable checkpoints OUT/last.safetensors")
+    p.add_argument("--fresh", action="store_true",
+                   help="start over even if OUT/last.safetensors exists (default: resume from it; a checkpoint written "
+                   "under other settings is refused, naming the differing fields)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train_surrogate)
 
 
@@ -60,6 +68,8 @@ def _command_line(args: argparse.Namespace) -> str:
         parts.append(f"--init {args.init}")
     if args.data_note:
         parts.append("--data-note NOTE")
+    if args.device != "cpu":
+        parts.append(f"--device {args.device}")
     return " ".join(parts)
 
 
@@ -102,7 +112,8 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
                                          cache_dir=args.cache_dir, log=log)
         except ValueError:
             val = None
-    settings = TrainSettings(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
+    settings = TrainSettings(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
+                             checkpoint_every=args.checkpoint_every, max_steps=args.max_steps)
     log(f"training S_psi config={config.name} d_model={config.d_model} blocks={config.n_blocks} on "
         f"{len(data.pos)} sequences ({int(data.mask.sum())} frames, {int((data.states[..., 0] > 0.5).sum())} in contact)")
     init = init_info = None
@@ -114,7 +125,18 @@ def cmd_train_surrogate(args: argparse.Namespace) -> int:
         init_info = {"command": init_cfg.get("command"), "train": init_cfg.get("train"),
                      "data_hash": init_cfg.get("data_hash"), "simulator_version": init_cfg.get("simulator_version")}
         log(f"continuing from {args.init} (trained by: {init_info['command']})")
-    model, rows = train_surrogate(data, config, settings, val=val, init=init, log=log)
+    model, rows = train_surrogate(data, config, settings, val=val, init=init, log=log, out=out, resume=not args.fresh,
+                                  command=_command_line(args), progress=not args.no_progress)
+    done = rows[-1]["epoch"] if rows else 0
+    if done < settings.epochs:
+        print(f"stopped at epoch {done}/{settings.epochs} (--max-steps {args.max_steps}); run the same command again to "
+              f"continue from {out}/last.safetensors")
+        return 0
+    from ..training import dist_env
+
+    if dist_env()[0] != 0:  # under torchrun only rank 0 reports and saves
+        return 0
+    model = model.cpu()
     desc = data_description(root)
     if args.data_note:
         desc["note"] = args.data_note

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +41,7 @@ from ..canvas import DEFAULT_CANVAS, Canvas
 from ..contact import STATE_DIM
 from ..trajectory import Trajectory
 from ..hashing import files_hash
+from ..training import LoopConfig, fit
 from .surrogate import CONFIGS, ContactSurrogate, Normalization, SurrogateConfig, save_checkpoint, surrogate_loss
 
 __all__ = [
@@ -265,10 +266,12 @@ class TrainSettings:
     """Optimiser settings of Stage I.
 
     Attributes:
-        epochs: passes over the teacher sequences. batch_size: sequences per step.
+        epochs: passes over the teacher sequences. batch_size: sequences per step (global, over DDP ranks).
         lr: AdamW peak learning rate (cosine decay to 5% over all steps, 20-step warm-up).
         weight_decay: AdamW weight decay. seed: initialisation and shuffling seed.
         grad_clip: gradient norm clip.
+        device: "cpu" or "cuda". checkpoint_every: steps between resumable checkpoints.
+        max_steps: stop after this many steps (None = all epochs); a later run on the same folder resumes.
     """
 
     epochs: int = 150
@@ -277,6 +280,38 @@ class TrainSettings:
     weight_decay: float = 1e-4
     seed: int = 0
     grad_clip: float = 1.0
+    device: str = "cpu"
+    checkpoint_every: int = 200
+    max_steps: int | None = None
+
+    def loop_config(self, progress: bool = True) -> LoopConfig:
+        """The :class:`callibench.training.LoopConfig` of these settings (Stage I's schedule is the loop's default)."""
+        return LoopConfig(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
+                          grad_clip=self.grad_clip, seed=self.seed, checkpoint_every=self.checkpoint_every,
+                          max_steps=self.max_steps, device=self.device, progress=progress)
+
+
+class _TeacherBatches:
+    """Teacher sequences as :class:`callibench.training.IndexedData`: a batch is (pos, quat, states, mask),
+    cropped to its longest sequence (padding beyond it is all masked)."""
+
+    def __init__(self, data: TeacherData) -> None:
+        self.lengths = data.lengths
+        self.pos, self.quat = torch.from_numpy(data.pos), torch.from_numpy(data.quat)
+        self.states, self.mask = torch.from_numpy(data.states), torch.from_numpy(data.mask)
+
+    def __len__(self) -> int:
+        return len(self.pos)
+
+    def batch(self, indices: np.ndarray, epoch: int) -> tuple[torch.Tensor, ...]:
+        idx = torch.from_numpy(np.asarray(indices, dtype=np.int64))
+        Tb = int(self.lengths[idx.numpy()].max())
+        return self.pos[idx, :Tb], self.quat[idx, :Tb], self.states[idx, :Tb], self.mask[idx, :Tb]
+
+
+def _teacher_loss(model: torch.nn.Module, batch: tuple[torch.Tensor, ...]) -> dict[str, torch.Tensor]:
+    pos, quat, states, mask = batch
+    return surrogate_loss(model(pos, quat), states, mask)
 
 
 def _evaluate(model: ContactSurrogate, data: TeacherData, batch: int = 16) -> dict[str, float]:
@@ -313,11 +348,18 @@ def train_surrogate(
     val: TeacherData | None = None,
     init: ContactSurrogate | None = None,
     log: Callable[[str], None] = print,
+    out: str | Path | None = None,
+    resume: bool = True,
+    command: str = "",
+    progress: bool = False,
 ) -> tuple[ContactSurrogate, list[dict[str, float]]]:
-    """Train S_psi on teacher sequences with eq. (4). Returns (model in eval mode, per-epoch log rows).
+    """Train S_psi on teacher sequences with eq. (4) through :func:`callibench.training.fit`.
+    Returns (model in eval mode, per-epoch log rows).
 
     ``init``: continue from this model (its config and normalisation are kept; ``config`` is
     ignored), e.g. a second, lower-learning-rate schedule after a first run.
+    ``out``: folder of the loop's resumable checkpoint (``last.safetensors``); a run killed and started
+    again with the same arguments continues from it. None = a temporary folder (not resumable).
     """
     torch.manual_seed(settings.seed)
     mask = data.mask
@@ -328,50 +370,15 @@ def train_surrogate(
     else:
         norm = Normalization.fit(data.pos.astype(np.float64), mask)
         model = ContactSurrogate(config, norm)
-    opt = torch.optim.AdamW(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
-    N = len(data.pos)
-    steps_per_epoch = math.ceil(N / settings.batch_size)
-    total_steps = settings.epochs * steps_per_epoch
-    warm = min(20, total_steps // 10 + 1)
-
-    def lr_at(step: int) -> float:
-        if step < warm:
-            return (step + 1) / warm
-        p = (step - warm) / max(1, total_steps - warm)
-        return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p))
-
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_at)
-    rng = np.random.default_rng(settings.seed)
-    pos_t, quat_t = torch.from_numpy(data.pos), torch.from_numpy(data.quat)
-    st_t, mask_t = torch.from_numpy(data.states), torch.from_numpy(mask)
-    rows: list[dict[str, float]] = []
-    t0 = time.perf_counter()
-    for epoch in range(settings.epochs):
-        model.train()
-        perm = rng.permutation(N)
-        acc: dict[str, float] = {}
-        for s in range(steps_per_epoch):
-            idx = torch.from_numpy(perm[s * settings.batch_size : (s + 1) * settings.batch_size])
-            # Crop the batch to its longest sequence: padding beyond it is all masked.
-            Tb = int(data.lengths[idx.numpy()].max())
-            out = model(pos_t[idx, :Tb], quat_t[idx, :Tb])
-            parts = surrogate_loss(out, st_t[idx, :Tb], mask_t[idx, :Tb])
-            opt.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
-            opt.step()
-            sched.step()
-            for k, v in parts.items():
-                acc[k] = acc.get(k, 0.0) + float(v.detach()) / steps_per_epoch
-        row = {"epoch": epoch + 1, "time_s": round(time.perf_counter() - t0, 2), "lr": sched.get_last_lr()[0],
-               **{f"train_{k}": v for k, v in acc.items()}}
-        if val is not None and ((epoch + 1) % 10 == 0 or epoch + 1 == settings.epochs):
-            row.update({f"val_{k}": v for k, v in _evaluate(model, val).items()})
-        rows.append(row)
-        if (epoch + 1) % 10 == 0 or epoch == 0 or epoch + 1 == settings.epochs:
-            log(json.dumps({k: (round(v, 5) if isinstance(v, float) else v) for k, v in row.items()}))
-    model.eval()
-    return model, rows
+    run_info = {"stage": "I", "model": model.config.to_dict(), "normalization": model.norm.to_dict(),
+                "teacher": {k: data.meta.get(k) for k in ("simulator_version", "rate_hz", "n_aug", "seed", "cache_version")}}
+    evaluate = (lambda m: _evaluate(m, val)) if val is not None else None
+    with tempfile.TemporaryDirectory() as tmp:
+        res = fit(model, _teacher_loss, _TeacherBatches(data), settings.loop_config(progress), out if out is not None else tmp,
+                  run_info=run_info, data_hash=str(data.meta.get("data_hash", "")), command=command, eval_fn=evaluate,
+                  eval_every=10, resume=resume and out is not None, log=log, log_every=10)
+    res.model.eval()
+    return res.model, res.rows
 
 
 def save_trained(
