@@ -26,7 +26,7 @@ COMMAND_MODULES: list[str] = [
     "callibench.data.export_commands",
     "callibench.robot.commands",
     "callibench.eval_commands",
-    "callibench.sim.commands",
+    "callibench.sim_commands",
     "callibench.forward.commands",
 ]
 

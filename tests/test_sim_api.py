@@ -154,7 +154,7 @@ def test_cli_simulate_writes_png(tmp_path) -> None:
 
     tr = straight_stroke(2.0, n_frames=80)
     log = tmp_path / "s.mcap"
-    mcap_io.write_sample(log, mcap_io.Sample(tr, mcap_io.SampleMeta(sample_id="s", synthetic=True, brush=SMALL.to_dict())))
+    mcap_io.write_sample(log, mcap_io.Sample(tr, mcap_io.SampleMeta(sample_id="s", calligrapher="test", synthetic=True, brush=SMALL.to_dict())))
     out = tmp_path / "ink.png"
     states = tmp_path / "states.npz"
     assert main(["simulate", str(log), "--out", str(out), "--states", str(states)]) == 0
@@ -166,16 +166,20 @@ def test_cli_simulate_writes_png(tmp_path) -> None:
     assert main(["simulate", str(tmp_path / "missing.mcap"), "--out", str(out)]) == 2
 
 
-def test_sim_never_imports_forward() -> None:
+def test_sim_never_imports_forward_data_or_evaluation() -> None:
     import subprocess
     import sys
 
+    # Every module of the package, the reference loop and cheap air included; the `simulate`
+    # command (which reads logs through callibench.data) lives in callibench.sim_commands.
     code = (
-        "import sys, callibench.sim, callibench.sim.calibration, callibench.sim.commands, callibench.contact; "
-        "print(any(m.startswith('callibench.forward') for m in sys.modules))"
+        "import sys, pkgutil, importlib, callibench.sim, callibench.contact\n"
+        "for m in pkgutil.iter_modules(callibench.sim.__path__): importlib.import_module('callibench.sim.' + m.name)\n"
+        "bad = ('callibench.forward', 'callibench.data', 'callibench.eval', 'callibench.evaluate', 'callibench.protocols')\n"
+        "print(sorted(m for m in sys.modules if m.startswith(bad)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "False"
+    assert out == "[]"
 
 
 def test_random_poses_never_crash_or_explode() -> None:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 
@@ -31,15 +31,19 @@ from ..canvas import DEFAULT_CANVAS, Canvas
 from ..contact import N_POINTS, ContactStates, encode_canonical
 from ..geometry import quat_to_matrix
 from ..trajectory import UNIT_QUAT_TOL, Trajectory
+from .air import AIR_RELAX_TOL_MM, AirModel
 from .brush import BrushGeometry, make_brush
 from .ink import InkAccumulator, frame_exposure
 from .params import BrushParams
+from .reference import W_SATURATION, run_particles_reference, unit2
 from .section import footprint_contour
 
-__all__ = ["SimResult", "simulate", "simulate_batch", "prepare_poses"]
+__all__ = ["SimResult", "simulate", "simulate_batch", "prepare_poses", "ENGINES", "AIR_MODES"]
 
-# eq. (2): w_t = clip(chi_t / W_SATURATION, 0, 1).
-W_SATURATION = 0.7
+#: ``engine`` values: the fast loop, or the reference loop that rendered the committed rows.
+ENGINES = ("fast", "reference")
+#: ``air`` values of the fast engine: closed-form air (:mod:`callibench.sim.air`) or every frame in full.
+AIR_MODES = ("cheap", "full")
 
 
 @dataclass
@@ -73,8 +77,12 @@ class SimResult:
     params: BrushParams
     canvas: Canvas
     seed: int
-    #: wall-clock seconds of the particle loop (a batch's share), the cross-sections and the ink
+    #: wall-clock seconds of the particle loop (a batch's share), the cross-sections and the ink;
+    #: "air_frames": frames of the batch run in closed-form air
     timings: dict[str, float] = field(default_factory=dict)
+    #: (T,) bool, frames run in closed-form air (:mod:`callibench.sim.air`); all False for
+    #: ``air="full"`` and the reference engine
+    air: np.ndarray | None = None
 
     @property
     def n_clamped(self) -> int:
@@ -139,12 +147,62 @@ def prepare_poses(traj: Trajectory, params: BrushParams) -> tuple[np.ndarray, np
     return pos, R, clamped, vhat
 
 
-def _unit2(vx: np.ndarray, vy: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalise 2D vectors (vx, vy); where they vanish use the fallback (fx, fy) (already unit)."""
-    n = np.sqrt(vx * vx + vy * vy)
-    ok = n > 1e-6
-    inv = np.where(ok, 1.0 / np.where(ok, n, 1.0), 0.0).astype(vx.dtype)
-    return np.where(ok, vx * inv, fx), np.where(ok, vy * inv, fy)
+def _to_level_major(a: np.ndarray, Nh: int, P: int) -> np.ndarray:
+    """(..., 3, N_h * N_p) bristle-major -> (..., 3, N_p * N_h) level-major, contiguous."""
+    lead = a.shape[:-1]
+    return np.ascontiguousarray(np.swapaxes(a.reshape(*lead, Nh, P), -1, -2)).reshape(*lead, P * Nh)
+
+
+class _FoldPoses:
+    """The pose-only quantities of the contact folding, computed for chunks of frames at
+    once (the per-frame loop keeps only what depends on the state: chi_t, w_t, d_k).
+
+    Per element the same float32 expressions as the reference loop, so results are identical.
+    ell (B, T, P): penetration length of each level's axial reference, mm; ramp (B, T, P): its
+    spreading ramp; ``at(t)`` gives the frame's in-plane radial offsets rx, ry (B, N_h), their
+    directions folded with the handle axis dax, day (B, N_h) and the axial blend terms.
+    """
+
+    CHUNK = 256
+
+    def __init__(self, prm: BrushParams, Rf: np.ndarray, a_z_all: np.ndarray, roots: np.ndarray) -> None:
+        f32 = np.float32
+        self.prm, self.Rf, self.roots = prm, Rf, roots
+        self.sin_par = f32(np.sin(prm.parallel_angle))
+        # Penetration length ell_k = |a_k - c_k| = depth / u_z along the axis. Near a parallel
+        # axis c_k runs away, so u_z is floored at sin(parallel_angle).
+        uz_safe = np.maximum(Rf[:, :, 2, 2], f32(np.sin(prm.parallel_angle)))
+        self.ell = np.maximum(-a_z_all, 0.0) / uz_safe[:, :, None]
+        self.ramp = np.clip(self.ell / f32(prm.spread_ramp_mm), 0.0, 1.0)
+        self._c0 = -1
+        self._chunk: dict[str, np.ndarray] = {}
+
+    def at(self, t: int) -> dict[str, np.ndarray]:
+        c0 = (t // self.CHUNK) * self.CHUNK
+        if c0 != self._c0:
+            self._c0, self._chunk = c0, self._compute(c0, min(c0 + self.CHUNK, self.Rf.shape[1]))
+        i = t - c0
+        return {k: v[:, i] for k, v in self._chunk.items()}
+
+    def _compute(self, t0: int, t1: int) -> dict[str, np.ndarray]:
+        f32, prm = np.float32, self.prm
+        Rt = self.Rf[:, t0:t1]  # (B, n, 3, 3)
+        u = Rt[..., :, 2]  # handle axis (B, n, 3), +z up the handle
+        # In-plane radial offsets of the bristles, P_par R_t r_h, (B, n, Nh) each.
+        rr = np.stack([np.matmul(Rt[:, i], self.roots) for i in range(Rt.shape[1])], axis=1)  # (B, n, 3, Nh)
+        rx, ry = rr[:, :, 0], rr[:, :, 1]
+        rn = np.sqrt(rx * rx + ry * ry)
+        ok = rn > 1e-9
+        rhx = np.where(ok, rx / np.where(ok, rn, 1.0), 1.0)
+        rhy = np.where(ok, ry / np.where(ok, rn, 1.0), 0.0)
+        # d_k^axis: P_par(a_k - c_k) / |.| is the horizontal direction of -u; the bristle's
+        # own radial direction (weight fold_fan) keeps it defined for a vertical handle.
+        dax, day = unit2(-u[..., 0:1] + f32(prm.fold_fan) * rhx, -u[..., 1:2] + f32(prm.fold_fan) * rhy, rhx, rhy)
+        # Orthogonal projection (axis within parallel_angle of the paper) keeps a_k's xy (offset
+        # 0); between one and two times that angle the two blend linearly.
+        axial = np.clip((u[..., 2:3] - self.sin_par) / self.sin_par, 0.0, 1.0).astype(f32)  # (B, n, 1)
+        return {"rx": rx, "ry": ry, "dax": dax, "day": day, "axial": axial,
+                "ux": (axial * u[..., 0:1])[..., None], "uy": (axial * u[..., 1:2])[..., None]}
 
 
 def _run_particles(
@@ -154,30 +212,52 @@ def _run_particles(
     vhat: np.ndarray,
     last: np.ndarray,
     record: bool,
-) -> tuple[np.ndarray, list[list[np.ndarray]], np.ndarray, np.ndarray | None]:
+    cheap_air: bool = True,
+) -> tuple[np.ndarray, list[list[np.ndarray]], np.ndarray, np.ndarray | None, np.ndarray]:
     """The particle loop for B trajectories of T frames.
 
     pos (B, T, 3), R (B, T, 3, 3), vhat (B, T, 2), last (B,) index of each trajectory's own
     last frame. Returns chi (B, T), contact particle xy per trajectory and frame (lists of
-    (n, 2) float32), each trajectory's positions at its last frame (B, 3, M), and the
-    recorded positions (B, T, 3, M) or None.
+    (n, 2) float32), each trajectory's particles at its last frame (B, N_h, N_p, 3), every
+    frame's particles (B, T, N_h, N_p, 3) (a view) or None, and the frames run in
+    closed-form air (T,) bool (:mod:`callibench.sim.air`).
+
+    Same arithmetic per particle as :func:`~callibench.sim.reference.run_particles_reference`
+    (bit-identical with ``cheap_air=False``), on a level-major layout: particle k of bristle
+    n is column k * N_h + n, so the levels near the paper, where all contact work happens,
+    are contiguous blocks, and the kinematic particles are one block that is copied, not
+    integrated.
     """
     prm = geo.params
     B, T = pos.shape[:2]
     Nh, P, nk = int(prm.n_bristles), int(prm.n_particles), int(prm.n_kinematic)
     M = Nh * P
+    F = nk * Nh  # first free column
     f32 = np.float32
     eps = f32(prm.contact_eps_mm)
     L = float(prm.length_mm)
-    rest = geo.rest  # (3, M)
-    gain = np.tile(geo.gain.astype(f32), Nh)  # (M,), s_k per particle
+    rest = _to_level_major(geo.rest, Nh, P)  # (3, M)
+    gain_free = np.repeat(geo.gain.astype(f32), Nh)[F:]  # (M - F,), s_k per free particle
+    gain32 = geo.gain.astype(f32)
     beta = geo.beta.astype(f32)
     one_minus_kappa_L = ((1.0 - geo.kappa) * L).astype(f32)  # (P,)
     roots = geo.root_offset.T.astype(f32)  # (3, Nh)
     sin_par = np.sin(prm.parallel_angle)
+    damping = f32(prm.damping)
+    keep = f32(1.0 - prm.friction)
 
     Rf = R.astype(f32)
     pf = pos.astype(f32)
+    # Axial reference heights a_z = p_z + (1 - kappa_k) L u_z of every frame (B, T, P), as the
+    # reference computes them per frame; pen marks the penetrating free levels.
+    a_z_all = pf[:, :, 2:3] + one_minus_kappa_L[None, None, :] * Rf[:, :, 2, 2][:, :, None]
+    pen_all = a_z_all < 0.0
+    pen_all[:, :, :nk] = False
+    fold = _FoldPoses(prm, Rf, a_z_all, roots)
+    air = AirModel(geo, pos, R, pen_all.any(axis=-1)) if cheap_air else None
+    if air is not None and not air.enabled:
+        air = None
+
     x = np.empty((B, 3, M), dtype=f32)
     x_prev = np.empty_like(x)
     tmp = np.empty_like(x)
@@ -186,127 +266,155 @@ def _run_particles(
     chi = np.zeros((B, T), dtype=np.float64)
     contact_xy: list[list[np.ndarray]] = [[] for _ in range(B)]
     final = np.empty((B, 3, M), dtype=f32)
-    was = np.zeros((B, Nh, P), dtype=bool)  # contact in the previous frame
-    damping = f32(prm.damping)
-    keep = f32(1.0 - prm.friction)
+    was = np.zeros((B, P, Nh), dtype=bool)  # contact in the previous frame
+    was_from = P  # was is False below this level
+    empty = np.zeros((0, 2), dtype=f32)
+    touched = True  # the previous frame had contact work (or is frame 0's placement)
+    next_try = 1
+    air_mask = np.zeros(T, dtype=bool)
 
-    for t in range(T):
+    t = 0
+    while t < T:
+        # Cheap air: from a relaxed, untouched state, run the candidate frames ahead in closed form.
+        if air is not None and t >= next_try and not touched and air.candidate[t]:
+            A1, r1 = air.fit(x.reshape(B, 3, P, Nh))
+            A2, r2 = air.fit(x_prev.reshape(B, 3, P, Nh))
+            resid = max(r1, r2)
+            if resid > AIR_RELAX_TOL_MM:
+                next_try = t + air.frames_to_relax(resid)
+            else:
+                t1 = t + int(np.argmin(air.candidate[t:])) if not air.candidate[t:].all() else T
+                n, A = air.run(t, t1, A1, A2)
+                if n == 0:
+                    next_try = t + 8  # the lagging tuft dips below the margin: integrate for a while
+                else:
+                    xs = np.empty((B, 3, P, Nh), dtype=f32)
+                    for i in range(n):
+                        ti = t + i
+                        if rec is not None:
+                            air.reconstruct(A[i], rec[:, ti].reshape(B, 3, P, Nh))
+                        for b in np.flatnonzero(last == ti):
+                            air.reconstruct(A[i, b : b + 1], xs[b : b + 1])
+                            final[b] = xs[b].reshape(3, M)
+                        for b in range(B):
+                            contact_xy[b].append(empty)
+                    air.reconstruct(A[n - 1], x.reshape(B, 3, P, Nh))
+                    if n >= 2:
+                        air.reconstruct(A[n - 2], x_prev.reshape(B, 3, P, Nh))
+                    else:
+                        air.reconstruct(A1, x_prev.reshape(B, 3, P, Nh))
+                    air_mask[t : t + n] = True
+                    t += n
+                    next_try = t + 1
+                    continue
+
         Rt = Rf[:, t]  # (B, 3, 3)
         pt = pf[:, t]  # (B, 3)
-        # Targets of eq. (1): p_s + kappa_k (p_e - p_s) + beta_k R_t r_h = p + R_t rest_k.
+        # Targets of eq. (1): p_t + R_t rest_k.
         np.matmul(Rt, rest, out=tgt)
         tgt += pt[:, :, None]
         if t == 0:
             x[...] = tgt
             x_prev[...] = tgt
         else:
-            # 1. Explicit integration: inertial prediction x_hat = x + damping (x - x_prev).
-            np.subtract(x, x_prev, out=tmp)
+            # 1. Explicit integration of the free particles: x_hat = x + damping (x - x_prev).
+            tf = tmp[:, :, F:]
+            np.subtract(x[:, :, F:], x_prev[:, :, F:], out=tf)
             x, x_prev = x_prev, x
-            np.multiply(tmp, damping, out=x)
-            x += x_prev
+            xf = x[:, :, F:]
+            np.multiply(tf, damping, out=xf)
+            xf += x_prev[:, :, F:]
             # 3. Alignment projection, eq. (3): x_hat + s_k (p_tgt - x_hat).
-            np.subtract(tgt, x, out=tmp)
-            tmp *= gain
-            x += tmp
-        x4 = x.reshape(B, 3, Nh, P)
-        # 2. Root placement: kinematic particles follow the handle rigidly.
-        x4[:, :, :, :nk] = tgt.reshape(B, 3, Nh, P)[:, :, :, :nk]
-
+            np.subtract(tgt[:, :, F:], xf, out=tf)
+            tf *= gain_free
+            xf += tf
+            # 2. Root placement: the kinematic particles follow the handle rigidly.
+            x[:, :, :F] = tgt[:, :, :F]
+        xl = x.reshape(B, 3, P, Nh)
+        zl = xl[:, 2]  # (B, P, Nh)
+        zmin = zl.min(axis=-1)  # (B, P), before contact handling
+        low = zmin <= eps
         # chi_t before contact handling drives w_t and the spreading (eq. 2).
-        chi_pred = np.count_nonzero(x[:, 2] <= eps, axis=-1) / M  # (B,)
+        if low.any():
+            k_low = int(np.argmax(low.any(axis=0)))
+            chi_pred = np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2)) / M
+        else:
+            chi_pred = np.zeros(B)
 
-        # 4. Contact folding: the axial reference a_k = p + (1 - kappa_k) L u penetrates
-        # where its height p_z + (1 - kappa_k) L u_z is below the paper.
-        u = Rt[:, :, 2]  # handle axis (B, 3), +z up the handle
-        a_z = pt[:, 2:3] + one_minus_kappa_L[None, :] * u[:, 2:3]  # (B, P)
-        pen = a_z < 0.0
-        pen[:, :nk] = False
-        if np.any(pen):
-            k0 = int(np.argmax(np.any(pen, axis=0)))
-            az = a_z[:, k0:]  # (B, K)
-            # Penetration length ell_k = |a_k - c_k| = depth / u_z along the axis. Near a
-            # parallel axis c_k runs away, so u_z is floored at sin(parallel_angle).
-            uz_safe = np.maximum(u[:, 2], f32(sin_par))
-            ell = np.maximum(-az, 0.0) / uz_safe[:, None]  # (B, K)
+        # 4. Contact folding where the axial reference a_k = p + (1 - kappa_k) L u is below the paper.
+        pen = pen_all[:, t]
+        any_pen = pen.any()
+        if any_pen:
+            k0 = int(np.argmax(pen.any(axis=0)))
+            fp = fold.at(t)
             w = np.clip(chi_pred / W_SATURATION, 0.0, 1.0).astype(f32)  # (B,)
-            # In-plane radial offsets of the bristles, P_par R_t r_h, (B, Nh) each.
-            rr = np.matmul(Rt, roots)  # (B, 3, Nh)
-            rx, ry = rr[:, 0], rr[:, 1]
-            rn = np.sqrt(rx * rx + ry * ry)
-            ok = rn > 1e-9
-            rhx = np.where(ok, rx / np.where(ok, rn, 1.0), 1.0)
-            rhy = np.where(ok, ry / np.where(ok, rn, 1.0), 0.0)
-            # d_k^axis: P_par(a_k - c_k) / |.| is the horizontal direction of -u; the bristle's
-            # own radial direction (weight fold_fan) keeps it defined for a vertical handle.
-            dax, day = _unit2(
-                -u[:, 0:1] + f32(prm.fold_fan) * rhx, -u[:, 1:2] + f32(prm.fold_fan) * rhy, rhx, rhy
-            )
+            dax, day = fp["dax"], fp["day"]
             # eq. (2): d_k = (w_t d_k^axis - (1 - w_t) v_hat) / |...|.
             vx, vy = vhat[:, t, 0:1].astype(f32), vhat[:, t, 1:2].astype(f32)
-            dx, dy = _unit2(w[:, None] * dax - (1 - w[:, None]) * vx, w[:, None] * day - (1 - w[:, None]) * vy, dax, day)
-            # Folded reference a_fold = c_k + ell_k d_k. Relative to the unfolded target's xy,
-            # the offset is ell_k (u_xy + d_k) since a_k = c_k - ell_k u. Orthogonal projection
-            # (axis within parallel_angle of the paper) keeps a_k's xy (offset 0); between
-            # one and two times that angle the two blend linearly so the footprint is continuous.
-            axial = np.clip((u[:, 2:3] - f32(sin_par)) / f32(sin_par), 0.0, 1.0).astype(f32)  # (B, 1)
-            ux = (axial * u[:, 0:1])[:, :, None]  # (B, 1, 1)
-            uy = (axial * u[:, 1:2])[:, :, None]
-            ellk = ell[:, None, :]  # (B, 1, K)
+            dx, dy = unit2(w[:, None] * dax - (1 - w[:, None]) * vx, w[:, None] * day - (1 - w[:, None]) * vy, dax, day)
+            axial = fp["axial"]
+            ellk = fold.ell[:, t, k0:, None]  # (B, K, 1)
             # Radial spreading grows with chi_t, ramped in over spread_ramp_mm of fold length.
-            spread = (f32(prm.spreading) * chi_pred.astype(f32))[:, None] * np.clip(ell / f32(prm.spread_ramp_mm), 0.0, 1.0)
-            sb = (spread * beta[None, k0:])[:, None, :]  # (B, 1, K): (g_k - 1) beta_k
-            adx = (axial * dx)[:, :, None]  # (B, Nh, 1)
-            ady = (axial * dy)[:, :, None]
-            # Pi_cf replaces the target by the folded one inside eq. (3): x_hat + s_k (q_k - x_hat)
-            # = [x_hat + s_k (p_tgt - x_hat)] + s_k (q_k - p_tgt), so the fold settles at q_k.
-            sk = geo.gain[None, None, k0:].astype(f32)
-            offx = (ellk * (ux + adx) + sb * rx[:, :, None]) * sk
-            offy = (ellk * (uy + ady) + sb * ry[:, :, None]) * sk
-            x4[:, 0, :, k0:] += offx
-            x4[:, 1, :, k0:] += offy
-            z = x4[:, 2, :, k0:]
-            z[np.broadcast_to(pen[:, None, k0:], z.shape)] = 0.0
-        # Unilateral paper constraint for every particle (Pi_cf's projection onto z >= 0).
-        np.maximum(x[:, 2], 0.0, out=x[:, 2])
+            spread = (f32(prm.spreading) * chi_pred.astype(f32))[:, None] * fold.ramp[:, t, k0:]
+            sb = (spread * beta[None, k0:])[:, :, None]  # (B, K, 1): (g_k - 1) beta_k
+            adx = (axial * dx)[:, None, :]  # (B, 1, Nh)
+            ady = (axial * dy)[:, None, :]
+            sk = gain32[None, k0:, None]
+            # Pi_cf's folded target inside eq. (3): the step-3 result plus s_k (q_k - p_tgt), the
+            # same per-element expression as the reference, laid out (B, K, Nh).
+            xl[:, 0, k0:] += (ellk * (fp["ux"] + adx) + sb * fp["rx"][:, None, :]) * sk
+            xl[:, 1, k0:] += (ellk * (fp["uy"] + ady) + sb * fp["ry"][:, None, :]) * sk
+            zl[:, k0:][pen[:, k0:]] = 0.0
+        # Unilateral paper constraint, only on the levels that reach below it (the fold put
+        # the penetrating levels at z = 0 and moved no z otherwise).
+        below = zmin < 0.0
+        if below.any():
+            kz = int(np.argmax(below.any(axis=0)))
+            np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
 
-        # Contact bookkeeping only over the particle levels that reach the paper (usually
-        # the few nearest the tip), found from each level's lowest particle.
-        z4 = x4[:, 2]  # (B, Nh, P)
-        levels = np.flatnonzero(z4.min(axis=(0, 1)) <= eps)
-        if levels.size:
-            kc = int(levels[0])
-            now = z4[:, :, kc:] <= eps  # (B, Nh, P - kc)
+        # Contact bookkeeping over the levels that reach the paper.
+        reach = low | pen
+        if reach.any():
+            kc = int(np.argmax(reach.any(axis=0)))
+            now = zl[:, kc:] <= eps  # (B, P - kc, Nh)
             # Friction: particles in contact now and in the previous frame keep only
             # (1 - friction) of their tangential displacement.
-            if t > 0:
-                both = now & was[:, :, kc:]
+            if t > 0 and was_from < P:
+                both = now & was[:, kc:]
                 if both.any():
-                    xp4 = x_prev.reshape(B, 3, Nh, P)
+                    xpl = x_prev.reshape(B, 3, P, Nh)
                     for c in (0, 1):
-                        xs, ps = x4[:, c, :, kc:], xp4[:, c, :, kc:]
-                        np.copyto(xs, ps + keep * (xs - ps), where=both)
-            was[...] = False
-            was[:, :, kc:] = now
+                        xs_, ps_ = xl[:, c, kc:], xpl[:, c, kc:]
+                        np.copyto(xs_, ps_ + keep * (xs_ - ps_), where=both)
+            was[:, min(was_from, kc):] = False
+            was[:, kc:] = now
+            was_from = kc
             counts = np.count_nonzero(now, axis=(1, 2))
             chi[:, t] = counts / M
             for b in range(B):
                 if counts[b]:
                     nb = now[b]
-                    contact_xy[b].append(np.stack([x4[b, 0, :, kc:][nb], x4[b, 1, :, kc:][nb]], axis=-1))
+                    contact_xy[b].append(np.stack([xl[b, 0, kc:][nb], xl[b, 1, kc:][nb]], axis=-1))
                 else:
-                    contact_xy[b].append(np.zeros((0, 2), dtype=f32))
+                    contact_xy[b].append(empty)
+            touched = True
         else:
-            was[...] = False
+            if was_from < P:
+                was[:, was_from:] = False
+                was_from = P
             for b in range(B):
-                contact_xy[b].append(np.zeros((0, 2), dtype=f32))
+                contact_xy[b].append(empty)
+            touched = bool(any_pen)
         if rec is not None:
             rec[:, t] = x
         for b in np.flatnonzero(last == t):
             final[b] = x[b]
+        t += 1
     if not np.all(np.isfinite(final)):
         raise FloatingPointError("bristle particles became non-finite; check BrushParams gains")
-    return chi, contact_xy, final, rec
+    final_out = final.reshape(B, 3, P, Nh).transpose(0, 3, 2, 1)  # (B, Nh, P, 3)
+    rec_out = rec.reshape(B, T, 3, P, Nh).transpose(0, 1, 4, 3, 2) if rec is not None else None
+    return chi, contact_xy, final_out, rec_out, air_mask
 
 
 def simulate_batch(
@@ -317,6 +425,8 @@ def simulate_batch(
     *,
     record_particles: bool = False,
     ink: bool = True,
+    engine: Literal["fast", "reference"] = "fast",
+    air: Literal["cheap", "full"] = "cheap",
 ) -> list[SimResult]:
     """Simulate several trajectories with one brush (roots sampled from ``seed``).
 
@@ -332,7 +442,18 @@ def simulate_batch(
         record_particles: keep every frame's particles (T, N_h, N_p, 3) float32 in the result
             (12 bytes per particle per frame: 115 MB for the default brush over 384 frames).
         ink: deposit ink (False leaves a blank image; contours and states are still computed).
+        engine: "fast" (default) or "reference", the loop that rendered the committed /s rows
+            (:mod:`callibench.sim.reference`, every frame integrated; ``air`` does not apply).
+            Kept so that both can be compared and timed in one process.
+        air: for the fast engine, "cheap" (default) runs frames with the relaxed tuft well
+            above the paper in closed form (:mod:`callibench.sim.air`, the same motion up to
+            float rounding and a 1e-3 mm relax tolerance); "full" integrates every frame and
+            is bit-identical to the reference engine.
     """
+    if engine not in ENGINES:
+        raise ValueError(f"simulate: engine must be one of {ENGINES}, got {engine!r}")
+    if air not in AIR_MODES:
+        raise ValueError(f"simulate: air must be one of {AIR_MODES}, got {air!r}")
     trajs = list(trajs)
     if not trajs:
         return []
@@ -349,12 +470,18 @@ def simulate_batch(
     R = np.stack([pad(p[1]) for p in prepared])
     vhat = np.stack([pad(p[3]) for p in prepared])
     last = np.array([len(tr) - 1 for tr in trajs])
+    Nh, P = int(params.n_bristles), int(params.n_particles)
     t0 = time.perf_counter()
-    chi, contact_xy, final, rec = _run_particles(geo, pos, R, vhat, last, record_particles)
+    if engine == "reference":
+        chi, contact_xy, fin, rc = run_particles_reference(geo, pos, R, vhat, last, record_particles)
+        final = fin.reshape(len(trajs), 3, Nh, P).transpose(0, 2, 3, 1)
+        rec = rc.reshape(len(trajs), T, 3, Nh, P).transpose(0, 1, 3, 4, 2) if rc is not None else None
+        air_mask = np.zeros(T, dtype=bool)
+    else:
+        chi, contact_xy, final, rec, air_mask = _run_particles(geo, pos, R, vhat, last, record_particles, air == "cheap")
     t_particles = time.perf_counter() - t0
 
     results = []
-    Nh, P = int(params.n_bristles), int(params.n_particles)
     for b, tr in enumerate(trajs):
         Tb = len(tr)
         n_contact = np.array([len(c) for c in contact_xy[b][:Tb]], dtype=np.int64)
@@ -376,8 +503,8 @@ def simulate_batch(
             mu, sigma, F = encode_canonical(contours[has])
             states.c[has] = 1.0
             states.mu[has], states.sigma[has], states.F[has] = mu, sigma, F
-        final_b = final[b].reshape(3, Nh, P).transpose(1, 2, 0).copy()
-        parts = rec[b, :Tb].reshape(Tb, 3, Nh, P).transpose(0, 2, 3, 1).copy() if rec is not None else None
+        final_b = np.ascontiguousarray(final[b])
+        parts = np.ascontiguousarray(rec[b, :Tb]) if rec is not None else None
         results.append(
             SimResult(
                 contact=states,
@@ -392,7 +519,9 @@ def simulate_batch(
                 params=params,
                 canvas=canvas,
                 seed=int(seed),
-                timings={"particles_s": t_particles / len(trajs), "sections_s": t_sec, "ink_s": t_ink},
+                timings={"particles_s": t_particles / len(trajs), "sections_s": t_sec, "ink_s": t_ink,
+                         "air_frames": int(air_mask[:Tb].sum())},
+                air=air_mask[:Tb].copy(),
             )
         )
     return results
@@ -406,6 +535,8 @@ def simulate(
     *,
     record_particles: bool = False,
     ink: bool = True,
+    engine: Literal["fast", "reference"] = "fast",
+    air: Literal["cheap", "full"] = "cheap",
 ) -> SimResult:
     """Simulate one trajectory: contact states, contact fraction, footprints and ink.
 
@@ -413,4 +544,5 @@ def simulate(
     fewer than 2 frames, non-finite poses or non-unit quaternions. Poses pushed far
     through the paper are clamped (``SimResult.clamped``), never simulated as given.
     """
-    return simulate_batch([traj], params, canvas, seed, record_particles=record_particles, ink=ink)[0]
+    return simulate_batch([traj], params, canvas, seed, record_particles=record_particles, ink=ink,
+                          engine=engine, air=air)[0]

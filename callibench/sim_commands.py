@@ -1,4 +1,8 @@
-"""`callibench simulate LOG.mcap --out ink.png` (registered by cli.py)."""
+"""`callibench simulate LOG.mcap --out ink.png` (registered by cli.py).
+
+The command reads logs through :mod:`callibench.data`, so it lives in the CLI layer: the
+simulator package (:mod:`callibench.sim`) imports nothing from callibench.data or the evaluation.
+"""
 
 from __future__ import annotations
 
@@ -34,10 +38,10 @@ def _simulate(args: argparse.Namespace) -> int:
     import numpy as np
     from PIL import Image
 
-    from ..canvas import from_coverage
-    from ..data.mcap_io import read_sample
-    from .params import BrushParams
-    from .simulator import simulate
+    from .canvas import from_coverage
+    from .data.mcap_io import read_sample
+    from .sim.params import BrushParams
+    from .sim.simulator import simulate
 
     if not args.log.exists():
         raise FileNotFoundError(f"{args.log}: no such log")

@@ -1,0 +1,184 @@
+"""The fast particle loop against the reference loop that rendered the committed /s rows.
+
+* ``air="full"``: the level-major loop does the reference's arithmetic per particle, so the
+  outputs are bit-identical (ink, chi, contours, particles).
+* ``air="cheap"``: frames with the relaxed tuft well above the paper run in closed form;
+  the motion is the same up to float32 rounding and the 1e-3 mm relax tolerance, so particles
+  agree to ~1e-3 mm and contact states and ink agree to float noise. Scenes: long air moves,
+  fast lifts, and a brush still bent when it leaves the paper (it must relax physically,
+  not be snapped to rest).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from callibench import Trajectory
+from callibench.canvas import Canvas
+from callibench.sim import BrushParams, simulate, simulate_batch
+from callibench.sim.air import AIR_MARGIN_MM, AIR_RELAX_TOL_MM
+from callibench.sim.scenes import brush_quat, static_press, straight_stroke
+
+SMALL = BrushParams(n_bristles=60, n_particles=20)
+MEDIUM = BrushParams(n_bristles=150, n_particles=30)
+CANVAS = Canvas(size_mm=120.0, px=384)
+
+
+def _waypoints(points: list[tuple[float, float, float]], speeds: list[float], rate_hz: float = 240.0,
+               tilt: float = 0.0, tilt_dir: float = 0.0) -> Trajectory:
+    """Piecewise-linear tip path through ``points`` (mm), leg i at ``speeds[i]`` mm/s."""
+    P = np.asarray(points, float)
+    legs = np.linalg.norm(np.diff(P, axis=0), axis=-1)
+    times = np.concatenate([[0.0], np.cumsum(legs / np.asarray(speeds, float))])
+    t = np.arange(0.0, times[-1], 1.0 / rate_hz)
+    pos = np.stack([np.interp(t, times, P[:, c]) for c in range(3)], axis=-1)
+    return Trajectory(t, pos, np.tile(brush_quat(tilt, tilt_dir), (len(t), 1)))
+
+
+def two_strokes_long_air(tilt: float = 0.3) -> Trajectory:
+    """Press, stroke, lift, a long fast air move 10 mm up, descend, second stroke, lift."""
+    return _waypoints(
+        [(20, 30, 4), (22, 30, -2.5), (50, 30, -2.5), (52, 30, 10), (70, 80, 10), (72, 80, -1.5), (95, 75, -1.5), (97, 75, 6)],
+        [40, 40, 200, 300, 40, 40, 200], tilt=tilt, tilt_dir=0.7,
+    )
+
+
+def bent_lift() -> Trajectory:
+    """A deep tilted press dragged fast, then lifted within two frames (the tuft leaves the
+    paper still folded), then held in the air."""
+    return _waypoints([(30, 40, 3), (32, 40, -5), (60, 40, -5), (60.5, 40, 8), (61, 40, 8.0001), (90, 40, 9)],
+                      [40, 120, 2000, 1, 60], tilt=0.45, tilt_dir=3.0)
+
+
+SCENES = {
+    "straight": lambda: straight_stroke(2.0, n_frames=200, tilt=0.3, tilt_dir=1.0),
+    "deep_tilted": lambda: straight_stroke(5.0, n_frames=160, tilt=0.9, tilt_dir=2.0, roll=0.4),
+    "nearly_parallel": lambda: straight_stroke(1.0, n_frames=120, tilt=np.radians(80.0)),
+    "press": lambda: static_press(3.0, tilt=0.2),
+    "long_air": two_strokes_long_air,
+    "bent_lift": bent_lift,
+}
+
+
+def _run(tr: Trajectory, prm: BrushParams, **kw):
+    return simulate(tr, prm, CANVAS, seed=2, record_particles=True, **kw)
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_fast_loop_without_cheap_air_is_bit_identical_to_the_reference(scene: str) -> None:
+    tr = SCENES[scene]()
+    ref = _run(tr, SMALL, engine="reference")
+    new = _run(tr, SMALL, air="full")
+    assert ref.in_contact.any()
+    assert not new.air.any()
+    assert np.array_equal(new.particles, ref.particles)
+    assert np.array_equal(new.final_particles, ref.final_particles)
+    assert np.array_equal(new.chi, ref.chi) and np.array_equal(new.n_contact, ref.n_contact)
+    assert np.array_equal(new.contours, ref.contours, equal_nan=True)
+    assert new.ink.tobytes() == ref.ink.tobytes()
+
+
+@pytest.mark.parametrize("scene", ["long_air", "bent_lift", "straight"])
+@pytest.mark.parametrize("prm", [SMALL, MEDIUM], ids=["small", "medium"])
+def test_cheap_air_follows_the_same_motion(scene: str, prm: BrushParams) -> None:
+    tr = SCENES[scene]()
+    ref = _run(tr, prm, engine="reference")
+    new = _run(tr, prm)
+    assert new.air.sum() > 0.2 * len(tr) if scene != "straight" else new.air.any()
+    # Same motion: particles to the relax tolerance plus float32 rounding of positions ~100 mm.
+    assert np.abs(new.particles - ref.particles).max() < 2 * AIR_RELAX_TOL_MM
+    assert np.array_equal(new.n_contact, ref.n_contact)
+    assert np.allclose(new.chi, ref.chi, atol=0.0)
+    on = ref.in_contact
+    assert np.array_equal(new.in_contact, on)
+    assert np.nanmax(np.abs(new.contours[on] - ref.contours[on])) < 0.05  # one 0.08 mm grid cell at most
+    assert np.abs(new.ink - ref.ink).max() < 0.05 and np.abs(new.ink - ref.ink).mean() < 1e-4
+    # Air frames are frames without contact, far above the paper.
+    assert not new.in_contact[new.air].any()
+    assert np.all(new.particles[new.air][..., 2] > prm.contact_eps_mm)
+
+
+def test_a_brush_bent_when_it_leaves_the_paper_relaxes_before_cheap_air() -> None:
+    tr = bent_lift()
+    ref = _run(tr, MEDIUM, engine="reference")
+    new = _run(tr, MEDIUM)
+    last_contact = int(np.flatnonzero(ref.in_contact)[-1])
+    rest = _rigid_rest(tr, MEDIUM)
+    # The tuft is far above the margin right after the lift but still visibly bent ...
+    bend = np.abs(ref.particles - rest).max(axis=(1, 2, 3))
+    k = last_contact + 2
+    assert ref.particles[k][..., 2].min() > AIR_MARGIN_MM
+    assert bend[k] > 0.2
+    # ... so it is integrated in full until its non-rigid part has decayed, and the air frames
+    # that follow keep the reference's motion (no snap to the rest shape).
+    first_air = int(np.flatnonzero(new.air & (np.arange(len(tr)) > last_contact))[0])
+    assert first_air > k
+    assert _affine_residual(ref.particles[first_air - 1], MEDIUM) < AIR_RELAX_TOL_MM
+    assert np.abs(new.particles - ref.particles).max() < 2 * AIR_RELAX_TOL_MM
+
+
+def test_fast_lift_and_drop_back_are_never_skipped() -> None:
+    # Lift 3 mm and drop back within a few frames, twice: the short hops must be integrated.
+    tr = _waypoints([(30, 40, 2), (31, 40, -2), (45, 40, -2), (45.2, 40, 3), (45.4, 40, -2), (60, 40, -2), (60.2, 40, 4)],
+                    [40, 60, 300, 300, 60, 300])
+    ref = _run(tr, SMALL, engine="reference")
+    new = _run(tr, SMALL)
+    assert np.array_equal(new.in_contact, ref.in_contact)
+    assert np.array_equal(new.n_contact, ref.n_contact)
+    assert np.abs(new.particles - ref.particles).max() < 2 * AIR_RELAX_TOL_MM
+
+
+def test_batch_with_cheap_air_matches_single_runs() -> None:
+    a, b = two_strokes_long_air(), straight_stroke(1.5, n_frames=90, tilt=0.2)
+    batch = simulate_batch([a, b], SMALL, CANVAS, seed=4)
+    for tr, rb in zip((a, b), batch):
+        rs = simulate(tr, SMALL, CANVAS, seed=4, engine="reference")
+        assert np.array_equal(rb.n_contact, rs.n_contact)
+        assert np.abs(rb.ink - rs.ink).max() < 0.05
+        assert np.abs(rb.final_particles - rs.final_particles).max() < 2 * AIR_RELAX_TOL_MM
+
+
+def test_brush_too_small_for_affine_fit_runs_in_full() -> None:
+    prm = BrushParams(n_bristles=2, n_particles=10)
+    tr = two_strokes_long_air()
+    new, ref = _run(tr, prm), _run(tr, prm, engine="reference")
+    assert not new.air.any()
+    assert np.array_equal(new.particles, ref.particles)
+
+
+def test_unknown_engine_or_air_mode_is_refused() -> None:
+    tr = straight_stroke(1.0, n_frames=20)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        simulate(tr, SMALL, engine="numba")
+    with pytest.raises(ValueError, match="air must be one of"):
+        simulate(tr, SMALL, air="skip")
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def _rigid_rest(tr: Trajectory, prm: BrushParams) -> np.ndarray:
+    """(T, N_h, N_p, 3) rest shape carried rigidly by each pose (seed 2, as in _run)."""
+    from callibench.geometry import quat_to_matrix
+    from callibench.sim import make_brush, prepare_poses
+
+    geo = make_brush(prm, 2)
+    pos, R, _, _ = prepare_poses(tr, prm)
+    rest = geo.rest.reshape(3, prm.n_bristles, prm.n_particles)
+    return np.einsum("tij,jnk->tnki", R, rest) + pos[:, None, None, :]
+
+
+def _affine_residual(x: np.ndarray, prm: BrushParams) -> float:
+    """Largest deviation of (N_h, N_p, 3) particles from a per-level affine function of the
+    root offset (lstsq, independent of the simulator's own fit)."""
+    from callibench.sim import make_brush
+
+    roots = make_brush(prm, 2).root_offset
+    D = np.c_[np.ones(len(roots)), roots[:, :2]]
+    worst = 0.0
+    for k in range(prm.n_particles):
+        Y = x[:, k, :].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(D, Y, rcond=None)
+        worst = max(worst, float(np.abs(Y - D @ coef).max()))
+    return worst
