@@ -257,3 +257,22 @@ def test_registry_flags_extras() -> None:
     assert paper_metrics_of_kind("image") == ["iou", "cldice", "psnr", "enc"]
     assert {s.name for s in metrics_of_kind("image")} >= {"boundary_f", "width_profile"}
     assert not any(s.extra for s in metrics_of_kind("trajectory"))
+
+
+def test_extras_only_in_the_all_metrics_table() -> None:
+    from callibench.leaderboard import build_tables, summarize
+
+    def row(sid: str, protocol: str) -> dict:
+        return {"sample_id": sid, "method": "m1", "method_version": "1", "is_reference": False,
+                "dataset": "fonts", "dataset_hash": "h", "synthetic": False, "split": "regular",
+                "protocol": protocol, "protocol_version": "1", "protocol_hash": "p", "calibration": None, "seed": 0,
+                "metric_versions": {"iou": "1", "boundary_f": "1", "width_profile": "1"},
+                "metrics": {"iou": 0.5, "boundary_f": 0.7, "width_profile": 0.3}, "failure": None}
+
+    rows = [row(f"s{i}", p) for p in ("m", "forward", "robot") for i in range(3)]
+    cols = {}
+    for t in build_tables(summarize(rows, n_boot=50)):
+        cols.setdefault(t.name, set()).update(c.key for _, cs in t.groups for c in cs)
+    for name in ("I", "IV"):
+        assert "iou" in cols[name] and not cols[name] & {"boundary_f", "width_profile"}, name
+    assert {"boundary_f", "width_profile"} <= cols["all"]

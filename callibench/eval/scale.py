@@ -25,6 +25,7 @@ import csv
 import io
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
@@ -51,6 +52,11 @@ __all__ = [
     "clerical_strokes",
     "to_markdown",
     "to_csv",
+    "committed_splits",
+    "split_samples",
+    "build_cards",
+    "write_scale",
+    "run_scale_command",
 ]
 
 #: Shift ladder in pixels (the 0 step is the reference itself).
@@ -353,3 +359,113 @@ def to_csv(cards: Iterable[ScaleCard]) -> str:
                 w.writerow([card.split, card.n, cond, m, repr(st[0]), repr(st[1]), repr(st[2]), st[3],
                             "" if f is None else repr(f)])
     return buf.getvalue()
+
+
+# --- the committed splits' cards (callibench leaderboard --scale) ------------------------------
+
+PREAMBLE = """# Scale card: what the image metrics' values mean on each split
+
+Every image metric (the paper's mIoU (`iou`), clDice, PSNR, Enc, and the extras `boundary_f`,
+`width_profile`; docs/metrics.md) scored on known predictions against each split's own
+reference images: a blank prediction, the reference itself, and damaged references. Mean over
+the split's samples [percentile bootstrap 95% interval, the leaderboard's]. Damages: `shift d
+px` moves the ink d px right (paper fills the gap); `erode`/`dilate r px` is a grey min/max
+filter with a disc of radius r (256 px cell: 1 px = 0.3125 mm); `largest component removed`
+sets the largest 8-connected ink region (coverage >= 0.5) and its rim to paper; `one stroke
+removed` leaves out the stroke of median area where strokes are known (the synthetic Clerical
+set, filled stroke by stroke; n/a elsewhere: font glyphs and simulated ink carry no stroke
+segmentation); `other character` scores the next sample's reference. The "moves" lines give, per
+metric, the fraction of the way from the reference's value to the blank prediction's.
+Rebuilt by `callibench leaderboard --scale` (callibench/eval/scale.py).
+"""
+
+
+def committed_splits(rows: Iterable[dict[str, Any]]) -> list[tuple[str, str, str]]:
+    """The distinct (dataset, split, dataset_hash) of result rows, sorted."""
+    return sorted({(str(r.get("dataset")), str(r.get("split")), str(r.get("dataset_hash"))) for r in rows})
+
+
+def split_samples(dataset: str, split: str, dataset_hash: str,
+                  roots: dict[str, str | Path]) -> tuple[list[ScaleSample], str]:
+    """The reference images of one committed split, and a note for its card.
+
+    ``fonts`` splits come from the font data (``callibench data prepare``), with Clerical's
+    strokes; ``callibench-demo`` from the built-in demo root unless ``roots`` names one; any
+    other dataset from ``roots[dataset]``. Raises FileNotFoundError (no root / not built) or
+    ValueError (the data found is not the data the rows were scored on: content hash differs).
+    """
+    from .splits import demo_data_root, load_split
+
+    root: Any = roots.get(dataset)
+    if dataset != "fonts" and root is None:
+        if dataset != "callibench-demo":
+            raise FileNotFoundError(f"{dataset}/{split}: no root given; pass --scale-root {dataset}=PATH")
+        root = demo_data_root()
+    src = load_split(split, root)
+    if src.content_hash != dataset_hash:
+        raise ValueError(f"{dataset}/{split}: the data found ({root or 'font data'}) has content hash "
+                         f"{src.content_hash}, the committed rows were scored on {dataset_hash}")
+    out, note = [], f"Dataset `{dataset}`{' (synthetic)' if src.synthetic else ''}, split `{split}`, content hash {dataset_hash}."
+    for sid in src.ids:
+        smp = src.load(sid)
+        if smp.image is None:
+            continue
+        strokes = None
+        if dataset == "fonts" and split == "clerical":
+            strokes = clerical_strokes(smp.meta["character"], smp.canvas)
+        out.append(ScaleSample(sid, smp.image.astype(np.float32), smp.canvas, strokes))
+    return out, note
+
+
+def build_cards(rows: Iterable[dict[str, Any]], roots: dict[str, str | Path] | None = None, *, n_boot: int = 2000,
+                seed: int = 0, log: Callable[[str], None] = print) -> tuple[list[ScaleCard], list[str]]:
+    """A card for every committed split of ``rows``; (cards, problems) where each problem names
+    a split that could not be carded and why (it is also stated in the Markdown)."""
+    cards, problems = [], []
+    for ds, sp, h in committed_splits(rows):
+        try:
+            samples, note = split_samples(ds, sp, h, roots or {})
+        except (FileNotFoundError, ValueError) as e:
+            problems.append(str(e))
+            log(f"scale card: skipped {ds}/{sp}: {e}")
+            continue
+        log(f"scale card: {ds}/{sp}, {len(samples)} samples")
+        cards.append(score_card(f"{ds}/{sp}", samples, n_boot=n_boot, seed=seed, note=note))
+    return cards, problems
+
+
+def write_scale(cards: Sequence[ScaleCard], out_dir: str | Path, problems: Sequence[str] = ()) -> list[Path]:
+    """Write ``scale.md`` and ``scale.csv`` into ``out_dir`` atomically; returns their paths."""
+    from ..atomic import atomic_write_text
+
+    pre = PREAMBLE
+    if problems:
+        pre += "\nNot on this card:\n\n" + "\n".join(f"- {p}" for p in problems) + "\n"
+    out = Path(out_dir)
+    md, cs = out / "scale.md", out / "scale.csv"
+    atomic_write_text(md, to_markdown(cards, preamble=pre))
+    atomic_write_text(cs, to_csv(cards))
+    return [md, cs]
+
+
+def run_scale_command(rows: Sequence[dict[str, Any]], out_dir: str | Path, root_specs: Sequence[str], *,
+                      n_boot: int = 2000, seed: int = 0) -> int:
+    """``callibench leaderboard --scale``: cards for the committed splits of ``rows`` into
+    ``out_dir``. ``root_specs``: ``DATASET=PATH`` strings. Splits that cannot be carded are
+    named on stderr and in scale.md; the exit status stays 0 for them."""
+    import sys
+
+    from ..errors import CliError
+
+    roots: dict[str, str | Path] = {}
+    for spec in root_specs:
+        name, sep, p = spec.partition("=")
+        if not sep or not name or not p:
+            raise CliError(f"--scale-root {spec!r}: expected DATASET=PATH, e.g. "
+                           "--scale-root callitraj-synth-n1000-seed0-v1.0=/data/synth-n1000")
+        roots[name] = p
+    cards, problems = build_cards(rows, roots, n_boot=n_boot, seed=seed,
+                                  log=lambda m: print(m, file=sys.stderr))
+    for p in write_scale(cards, out_dir, problems):
+        print(f"wrote {p}")
+    return 0
