@@ -52,6 +52,10 @@ def _leaderboard(args: argparse.Namespace) -> int:
     if not files:
         raise CliError(f"no result files under {', '.join(map(str, given or [DEFAULT_RESULTS]))}")
     rows = load_result_rows(files)
+    if args.scale:
+        from .eval.scale import run_scale_command
+
+        return run_scale_command(rows, args.scale, args.scale_root, n_boot=args.n_boot, seed=args.seed)
     summary = summarize(rows, n_boot=args.n_boot, seed=args.seed)
     preamble = markdown_preamble(files, len(rows), Path.cwd())
     if args.write:
@@ -183,6 +187,11 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--metric", default="cldice", help="metric of the bar plot (default: cldice)")
     p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--scale", nargs="?", const="leaderboard", default=None, metavar="DIR",
+                   help="instead of tables, write the scale card of every split with rows (scale.md, scale.csv) "
+                        "into DIR (default: leaderboard)")
+    p.add_argument("--scale-root", action="append", default=[], metavar="DATASET=PATH",
+                   help="with --scale: the CalliTraj root of a dataset (font sets and the demo need none)")
     p.set_defaults(func=_leaderboard)
 
     p = root.add_parser("compare", help="paired comparison of two result runs on the same samples",

@@ -370,13 +370,13 @@ def _per_split_tables(name: str, title: str, gs: Sequence[GroupSummary], cols_of
 
 def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
     """The paper's layouts from a summary (see the module docstring), in order I, II, III, IV, all metrics."""
-    from .metrics import METRICS
+    from .metrics import METRICS, paper_metrics_of_kind
 
     fwd = [g for g in summary if g.family == "forward"]
     robot = [g for g in summary if g.family == "robot"]
     ink = [g for g in summary if g.family == "ink"]
     tables = _per_split_tables("I", "Table I. Forward models", fwd,
-                               lambda ls: _present(ls, [m for m in METRICS if METRICS[m].kind == "image"]))
+                               lambda ls: _present(ls, paper_metrics_of_kind("image")))
     t2 = [g for g in ink if g.split in FONT_SPLITS or g.split == "collected"]
     if t2:
         keys = sorted({(g.dataset, g.split) for g in t2},
@@ -400,7 +400,7 @@ def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
                                 lambda ls: _present(ls, TRAJ_COLUMNS))
     tables += _per_split_tables(
         "IV", "Table IV. Robot execution", robot,
-        lambda ls: _present(ls, [m for m in METRICS if METRICS[m].kind == "image"])
+        lambda ls: _present(ls, paper_metrics_of_kind("image"))
         + [_robot_column(f) for f in ROBOT_FIELDS if any(f"robot.{f}" in g.stats for g in ls)])
     # Never empty: a line whose every sample failed still shows its counts.
     tables += _per_split_tables("all", "All metrics", ink, lambda ls: _present(ls, METRICS) or [
