@@ -44,7 +44,6 @@ from .kinematics import (
     MIN_LINK_HEIGHT_M,
     MM_PER_M,
     IKParams,
-    _weighted,
     dls_step,
     pose_error,
     solve_pose,
