@@ -8,6 +8,8 @@ does not offer (sign continuity, array-wise slerp between paired quaternions, th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -329,3 +331,29 @@ def se3_bspline(
     s = (np.asarray(t, dtype=np.float64).reshape(-1) - t0) / dt
     p, q = se3_bspline_torch(torch.from_numpy(pos), torch.from_numpy(quat), torch.from_numpy(s), pad=pad)
     return p.numpy(), q.numpy()
+
+
+def check_quat_tol(tol: float) -> float:
+    """``tol`` as a float if it is a usable tolerance on |q| - 1 (finite, in [0, 1)), else ValueError."""
+    t = float(tol)
+    if not (math.isfinite(t) and 0.0 <= t < 1.0):
+        raise ValueError(f"quaternion tolerance must be a finite number in [0, 1), got {tol!r}")
+    return t
+
+
+def unit_quat_problem(q: "tuple[float, ...] | list[float] | np.ndarray", tol: float) -> tuple[str | None, float]:
+    """Why ``q`` (4,) xyzw is not a usable unit quaternion, and its norm: (None, norm) when it is.
+
+    The reason reads after "has a": "zero quaternion", "non-unit quaternion (norm ..., tolerance ...)".
+
+    The one check shared by the MCAP reader and the converters: every component a finite
+    number, norm not below 1e-12 (zero: an unset orientation), ||q| - 1| <= ``tol``.
+    """
+    if len(q) != 4 or not all(isinstance(c, (int, float, np.floating)) and not isinstance(c, bool) and math.isfinite(c) for c in q):
+        return "quaternion without four finite components", math.nan
+    n = math.sqrt(sum(float(c) * float(c) for c in q))
+    if n < 1e-12:
+        return "zero quaternion", n
+    if not abs(n - 1.0) <= tol:
+        return f"non-unit quaternion (norm {n:.6g}, tolerance {tol:g})", n
+    return None, n

@@ -26,21 +26,21 @@ def poses(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Header stamps (N,) ns with irregular spacing, positions (N, 3) m, unit quaternions (N, 4)."""
     rng = np.random.default_rng(seed)
     stamps = T0_NS + np.cumsum(rng.integers(1_000_000, 20_000_000, size=N))
-    pos_m = rng.uniform(-0.05, 0.15, size=(N, 3))
+    pos_m = rng.uniform(0.0, 0.07, size=(N, 3))  # inside the 80 mm cell (and its margin after the test calibrations)
     quat = Rotation.random(N, random_state=seed).as_quat()
     return stamps.astype(np.int64), pos_m, quat
 
 
 def png_l(value: int = 200) -> bytes:
-    a = np.full((16, 16), value, dtype=np.uint8)
-    a[4:12, 6:10] = 10
+    a = np.full((256, 256), value, dtype=np.uint8)
+    a[64:192, 96:160] = 10
     buf = io.BytesIO()
     Image.fromarray(a, mode="L").save(buf, format="PNG")
     return buf.getvalue()
 
 
 def jpeg_rgb() -> bytes:
-    a = np.zeros((16, 16, 3), dtype=np.uint8)
+    a = np.zeros((256, 256, 3), dtype=np.uint8)
     a[...] = (230, 220, 210)
     buf = io.BytesIO()
     Image.fromarray(a, mode="RGB").save(buf, format="JPEG")
@@ -127,7 +127,7 @@ def test_bag_round_trip_every_pose(tmp_path, kind) -> None:
     s = read_sample(out)
     assert_same_poses(s, stamps, pos_m * 1000.0, quat)
     assert s.scan_png == scan  # the last image, an 8-bit grayscale PNG, byte for byte
-    assert s.image is not None and s.image.shape == (16, 16)
+    assert s.image is not None and s.image.shape == (256, 256)
     m = s.meta
     assert (m.sample_id, m.character, m.script, m.calligrapher, m.synthetic) == (bag.stem if kind == "ros1" else bag.name, "永", "regular", "c01", False)
     assert m.generator.startswith("callibench.convert.rosbag ")
@@ -210,7 +210,7 @@ def _bad(tmp_path, edit, kind="mcap"):
     [
         (lambda s, p, q: s.__setitem__(7, s[6]), r"topic /brush/pose message 7 header.stamp does not increase.*--time receive"),
         (lambda s, p, q: q.__setitem__(3, 0.0), r"message 3 field pose.orientation is a zero quaternion"),
-        (lambda s, p, q: q.__setitem__(4, q[4] * 1.1), r"message 4 field pose.orientation is not a unit quaternion"),
+        (lambda s, p, q: q.__setitem__(4, q[4] * 1.1), r"message 4 field pose.orientation is a non-unit quaternion"),
         (lambda s, p, q: p.__setitem__((5, 1), np.nan), r"message 5 has a non-finite pose field"),
     ],
 )

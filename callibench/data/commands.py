@@ -20,6 +20,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
 
     p = data.add_parser("validate", help="check every log and table of a root (or single logs); lists every bad file")
     p.add_argument("paths", nargs="+", type=Path, help="dataset roots or .mcap logs")
+    p.add_argument("--max-duration-s", type=float, default=None, help="bound on a log's duration, s (default 3600)")
+    p.add_argument("--max-frames", type=int, default=None, help="bound on a log's pose count (default 1,000,000)")
     p.set_defaults(func=cmd_validate)
 
     p = data.add_parser("index", help="(re)build index.csv and splits.json of a dataset root from its logs")
@@ -96,24 +98,36 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from ..errors import CliError
+    from .bounds import DEFAULT_LIMITS, Limits
     from .dataset import validate_root
-    from .mcap_io import CallitrajFormatError, read_sample
+    from .mcap_io import read_sample
 
+    kw = {k: v for k, v in (("max_duration_s", args.max_duration_s), ("max_frames", args.max_frames)) if v is not None}
+    try:
+        limits = Limits(**{**DEFAULT_LIMITS.__dict__, **kw})
+    except ValueError as e:
+        raise CliError(str(e)) from None
     problems: list[tuple[str, str]] = []
+    warns: list[tuple[str, str]] = []
     n_files = 0
     for p in tqdm(args.paths, desc="validate", unit="path", disable=len(args.paths) < 5, file=sys.stderr):
         if p.is_dir():
             n_files += len(list((p / "logs").glob("*/*.mcap")))
-            problems += validate_root(p)
-        else:
-            n_files += 1
-            try:
-                read_sample(p)
-            except (CallitrajFormatError, ValueError, FileNotFoundError) as e:
-                problems.append((str(p), str(e)))
+            problems += validate_root(p, limits=limits, warnings=warns)
+            continue
+        n_files += 1
+        try:
+            warns += [(str(p), w) for w in read_sample(p, limits=limits).warnings]
+        except (ValueError, OSError) as e:
+            problems.append((str(p), str(e)))
+        except Exception as e:  # noqa: BLE001 - one file must not hide the others
+            problems.append((str(p), f"unexpected {type(e).__name__} while reading ({e}); please report this as a bug"))
     for where, what in problems:
         print(f"BAD {where}: {what}" if not what.startswith(where) else f"BAD {what}")
-    print(f"{n_files} logs checked, {len(problems)} problems")
+    for where, what in warns:
+        print(f"WARN {where}: {what}")
+    print(f"{n_files} logs checked, {len(problems)} problems, {len(warns)} warnings")
     return 1 if problems else 0
 
 

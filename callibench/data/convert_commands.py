@@ -49,6 +49,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--canvas-px", type=int, default=None, help="pixels per edge of the scan's cell (default 256)")
     p.add_argument("--quat-tol", type=float, default=None, help="tolerance on |q| - 1 before a quaternion is rejected (default 1e-3)")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--max-duration-s", type=float, default=None, help="bound on a recording's duration, s (default 3600)")
+    p.add_argument("--max-frames", type=int, default=None, help="bound on a recording's pose count (default 1,000,000)")
 
 
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
@@ -96,9 +98,30 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.set_defaults(func=_cmd_csv)
 
 
+def _limits(args: argparse.Namespace) -> Any:
+    from ..cli import CliError
+    from .bounds import DEFAULT_LIMITS, Limits
+
+    kw = {k: v for k, v in (("max_duration_s", args.max_duration_s), ("max_frames", args.max_frames)) if v is not None}
+    try:
+        return Limits(**{**DEFAULT_LIMITS.__dict__, **kw})
+    except ValueError as e:
+        raise CliError(str(e).replace("Limits.max_", "--max-").replace("_", "-")) from None
+
+
 def _setup(args: argparse.Namespace) -> tuple[Any, Any, float | None]:
     from ..canvas import DEFAULT_CANVAS, Canvas
+    from ..cli import CliError
+    from ..geometry import check_quat_tol
     from .convert import Calibration, MetaOptions
+
+    if args.quat_tol is not None:
+        try:
+            check_quat_tol(args.quat_tol)
+        except ValueError as e:
+            raise CliError(f"--quat-tol: {e}") from None
+    if getattr(args, "skip_rows", 0) < 0:
+        raise CliError(f"--skip-rows must be >= 0, got {args.skip_rows}")
 
     calib = Calibration.load(args.calibration) if args.calibration else Calibration()
     if args.tip_offset_mm is not None:
@@ -107,9 +130,12 @@ def _setup(args: argparse.Namespace) -> tuple[Any, Any, float | None]:
         size_mm=DEFAULT_CANVAS.size_mm if args.canvas_size_mm is None else args.canvas_size_mm,
         px=DEFAULT_CANVAS.px if args.canvas_px is None else args.canvas_px,
     )
-    meta = MetaOptions(
-        sample_id=args.sample_id, character=args.character, script=args.script, calligrapher=args.calligrapher, canvas=canvas
-    )
+    try:
+        meta = MetaOptions(
+            sample_id=args.sample_id, character=args.character, script=args.script, calligrapher=args.calligrapher, canvas=canvas
+        )
+    except ValueError as e:
+        raise CliError(str(e)) from None
     return calib, meta, args.quat_tol
 
 
@@ -117,7 +143,7 @@ def _outputs(args: argparse.Namespace, meta: Any) -> list[tuple[Path, Any]]:
     """(output path, metadata) per input."""
     from dataclasses import replace
 
-    from ..cli import CliError
+    from ..errors import CliError
 
     ins: list[Path] = args.inputs
     out: Path = args.output
@@ -129,9 +155,14 @@ def _outputs(args: argparse.Namespace, meta: Any) -> list[tuple[Path, Any]]:
         if out.is_dir():
             raise CliError(f"--output {out} is a directory; give a file name or a directory without the .mcap suffix")
         return [(out, meta)]
+    from .bounds import check_sample_id
+
     res = []
     for p in ins:
         sid = meta.sample_id or (p.name if p.is_dir() else p.stem)
+        why = check_sample_id(sid)
+        if why:
+            raise CliError(f"{p}: {why}; pass --sample-id with a plain name (it becomes the output file name)")
         res.append((out / f"{sid}.mcap", replace(meta, sample_id=sid)))
     names = [o for o, _ in res]
     if len(set(names)) != len(names):
@@ -147,12 +178,18 @@ def _run_all(args: argparse.Namespace, meta: Any, convert: Callable[[Path, Path,
     for src, (dst, m) in zip(args.inputs, _outputs(args, meta)):
         try:
             r = convert(src, dst, m)
-        except ConversionError as e:
+        except (ConversionError, ValueError, OSError) as e:
             failed += 1
-            print(f"callibench: error: {e}", file=sys.stderr)
+            print(f"callibench: error: {e if str(src) in str(e) else f'{src}: {e}'}", file=sys.stderr)
+            continue
+        except Exception as e:  # noqa: BLE001 - a bug must not stop the batch either; it is named as one
+            failed += 1
+            print(f"callibench: error: {src}: unexpected {type(e).__name__} ({e}); please report this as a bug", file=sys.stderr)
             continue
         extra = f", {r.n_dropped} rows dropped" if r.n_dropped else ""
         print(f"wrote {r.path} ({r.n_poses} poses{extra}; {'; '.join(r.notes)})")
+        for w in r.warnings:
+            print(f"callibench: warning: {r.path}: {w}", file=sys.stderr)
     if failed:
         print(f"callibench: {failed} of {len(args.inputs)} inputs failed; nothing was written for them", file=sys.stderr)
         return 2
@@ -164,6 +201,7 @@ def _cmd_rosbag(args: argparse.Namespace) -> int:
     from .convert import convert_rosbag
 
     calib, meta, tol = _setup(args)
+    limits = _limits(args)
     image_topic = None if args.no_image else args.image_topic
     return _run_all(
         args,
@@ -178,6 +216,7 @@ def _cmd_rosbag(args: argparse.Namespace) -> int:
             meta=m,
             quat_tol=UNIT_QUAT_TOL if tol is None else tol,
             overwrite=args.overwrite,
+            limits=limits,
         ),
     )
 
@@ -187,6 +226,7 @@ def _cmd_csv(args: argparse.Namespace) -> int:
     from .convert import CsvColumns, convert_mocap_csv
 
     calib, meta, tol = _setup(args)
+    limits = _limits(args)
     cols = CsvColumns(args.time_col, *args.pos_cols, *args.quat_cols)
     delim = "\t" if args.delimiter in ("\\t", "tab") else args.delimiter
     return _run_all(
@@ -205,5 +245,6 @@ def _cmd_csv(args: argparse.Namespace) -> int:
             drop_nonfinite=args.drop_nonfinite,
             quat_tol=UNIT_QUAT_TOL if tol is None else tol,
             overwrite=args.overwrite,
+            limits=limits,
         ),
     )

@@ -27,6 +27,7 @@ import pandas as pd
 
 from ..atomic import atomic_write_text
 from ..trajectory import SegmentationParams, Trajectory, segment_strokes
+from .bounds import DEFAULT_LIMITS, Limits
 from .mcap_io import CallitrajFormatError, Sample, read_meta, read_sample
 
 __all__ = [
@@ -286,10 +287,14 @@ class TorchTrajectoryDataset:
         }
 
 
-def validate_root(root: str | os.PathLike) -> list[tuple[str, str]]:
-    """Check every log of a root (full read) and its tables; returns (file, problem) pairs.
+def validate_root(
+    root: str | os.PathLike, *, limits: Limits = DEFAULT_LIMITS, warnings: list[tuple[str, str]] | None = None
+) -> list[tuple[str, str]]:
+    """Check every log of a root (full read: CRCs, schema, documented bounds) and its tables;
+    returns (file, problem) pairs. Plausible but odd values go to ``warnings`` when given.
 
-    Does not stop at the first bad file.
+    Does not stop at the first bad file, whatever a file holds: an unexpected exception on one
+    log is reported as that log's problem (named as a bug) and the next log is read.
     """
     root = Path(root)
     problems: list[tuple[str, str]] = []
@@ -300,10 +305,15 @@ def validate_root(root: str | os.PathLike) -> list[tuple[str, str]]:
         return [(str(root), str(e))]
     for p in paths:
         try:
-            s = read_sample(p)
-        except (CallitrajFormatError, ValueError) as e:
+            s = read_sample(p, limits=limits)
+        except (CallitrajFormatError, ValueError, OSError) as e:
             problems.append((str(p), str(e)))
             continue
+        except Exception as e:  # noqa: BLE001 - one log must not hide the others
+            problems.append((str(p), f"unexpected {type(e).__name__} while reading ({e}); please report this as a bug"))
+            continue
+        if warnings is not None:
+            warnings += [(str(p), w) for w in s.warnings]
         sid = s.meta.sample_id
         if sid in seen:
             problems.append((str(p), f"duplicate sample_id {sid!r} (also in {seen[sid]})"))

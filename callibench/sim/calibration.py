@@ -203,12 +203,14 @@ def _write(docs: Path) -> None:
     table = {"depth_mm": list(CAL_DEPTHS_MM), "width_mm": [round(float(w), 4) for w in rows[0.0]]}
     body = "DEFAULT_SIM_TABLE: dict[str, list[float]] = {\n"
     body += f'    "depth_mm": {json.dumps(table["depth_mm"])},\n    "width_mm": {json.dumps(table["width_mm"])},\n}}\n'
-    here.write_text(src[:a] + body + src[b:])
+    from ..atomic import atomic_write_text
+
+    # Atomic: an interrupted --write must not leave this module (imported by the whole package) half written.
+    atomic_write_text(here, src[:a] + body + src[b:])
     docs.mkdir(parents=True, exist_ok=True)
-    with open(docs / "sim_width_depth.csv", "w") as f:
-        f.write("depth_mm," + ",".join(f"width_mm_tilt{int(t)}deg" for t in CAL_TILTS_DEG) + "\n")
-        for i, d in enumerate(CAL_DEPTHS_MM):
-            f.write(f"{d}," + ",".join(f"{rows[t][i]:.4f}" for t in CAL_TILTS_DEG) + "\n")
+    lines = ["depth_mm," + ",".join(f"width_mm_tilt{int(t)}deg" for t in CAL_TILTS_DEG)]
+    lines += [f"{d}," + ",".join(f"{rows[t][i]:.4f}" for t in CAL_TILTS_DEG) for i, d in enumerate(CAL_DEPTHS_MM)]
+    atomic_write_text(docs / "sim_width_depth.csv", "\n".join(lines) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -13,6 +13,7 @@ import numpy as np
 from ...canvas import DEFAULT_CANVAS, Canvas
 from ...trajectory import Trajectory
 from ..mcap_io import Sample, SampleMeta, write_sample
+from ..bounds import DEFAULT_LIMITS, Limits
 from .calibration import Calibration
 from .errors import ConversionError
 
@@ -42,6 +43,12 @@ class MetaOptions:
     brush: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        from ..bounds import check_sample_id
+
+        if self.sample_id is not None and check_sample_id(self.sample_id):
+            raise ConversionError("--sample-id", str(check_sample_id(self.sample_id)), "A sample id becomes a file name: no '/', '..' or control characters")
+        if check_sample_id(self.calligrapher) and self.calligrapher:
+            raise ConversionError("--calligrapher", str(check_sample_id(self.calligrapher)), "It becomes a folder name: no '/', '..' or control characters")
         if self.script not in SCRIPTS:
             raise ValueError(f"script must be one of {[s for s in SCRIPTS if s]} or empty, got {self.script!r}")
         if not self.calligrapher:
@@ -57,12 +64,14 @@ class ConversionResult:
         n_poses: number of poses in it.
         n_dropped: input rows or messages dropped (non-finite rows with ``drop_nonfinite``).
         notes: human-readable notes on what was changed (unit conversion, scan re-encoding, ...).
+        warnings: plausible but odd values (a dark scan border, a tiny trajectory, an odd frame rate).
     """
 
     path: Path
     n_poses: int
     n_dropped: int = 0
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 def scan_to_png(data: bytes, where: str) -> tuple[bytes, str | None]:
@@ -72,12 +81,23 @@ def scan_to_png(data: bytes, where: str) -> tuple[bytes, str | None]:
     16-bit, palette, alpha) is converted to 8-bit grayscale ('L', ITU-R 601 luma for colour;
     16-bit scaled by 1/257) and re-encoded as PNG; the note says what it was.
     """
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
+    from ..bounds import CANVAS_PX
+
     try:
-        im = Image.open(io.BytesIO(bytes(data)))
-        im.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            im = Image.open(io.BytesIO(bytes(data)))
+            w, h = im.size
+            if w * h > CANVAS_PX[1] ** 2:
+                raise ConversionError(where, f"image is {w}x{h} px, more than the bound of {CANVAS_PX[1]}^2 pixels", "Scans are at most 8192 x 8192 px; rescale it")
+            im.load()
+    except Image.DecompressionBombError as e:
+        raise ConversionError(where, f"image is too large to decode ({e})", "Scans are at most 8192 x 8192 px; rescale it") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as e:
         raise ConversionError(where, f"image data is not a decodable image ({e})", "Record the scan as PNG or JPEG, or pass --no-image") from None
     fmt = im.format or "unknown"
     if fmt == "PNG" and im.mode == "L":
@@ -107,7 +127,8 @@ def write_converted(
     extra: dict[str, Any],
     scan_png: bytes | None = None,
     overwrite: bool = False,
-) -> Path:
+    limits: Limits = DEFAULT_LIMITS,
+) -> tuple[Path, list[str]]:
     """Apply the calibration, check, and write one CalliTraj log atomically.
 
     Args:
@@ -122,12 +143,42 @@ def write_converted(
         extra: JSON-able provenance stored under the metadata ``extra`` field.
         scan_png: 8-bit grayscale PNG of the finished character, or None.
         overwrite: replace an existing ``out``.
+        limits: resource bounds (duration, frames); positions must lie in the cell plus its margin.
+
+    Returns:
+        (the path written, warnings about plausible but odd values).
     """
+    from ..bounds import check_canvas, check_positions, check_sample_id, check_scan_header, check_times, scan_polarity_warning
+
     out = Path(out)
+    why = check_sample_id(str(meta.sample_id))
+    if why:
+        raise ConversionError(source, why, "Give --sample-id a plain name: it becomes the output file name")
+    errs = check_canvas(meta.canvas.size_mm, meta.canvas.px)
+    if errs:
+        raise ConversionError(source, errs[0][0], "Pass --canvas-size-mm and --canvas-px within the documented bounds")
     if out.exists() and not overwrite:
         raise ConversionError(out, "output file exists already", "Pass --overwrite to replace it, or choose another --output")
     t_ns = np.asarray(t_ns, dtype=np.int64)
     pos, quat = calibration.apply(pos_src_mm, quat_src)
+    warns: list[str] = []
+    for e, w in (check_times(t_ns, limits), check_positions(pos, meta.canvas.size_mm, limits)):
+        if e:
+            raise ConversionError(source, e[0][0], e[0][1])
+        warns += w
+    if scan_png is not None:
+        from ..mcap_io import _open_png
+
+        try:
+            im = _open_png(scan_png, "scan")
+        except ValueError as ex:
+            raise ConversionError(source, str(ex), "Record the scan as an 8-bit grayscale PNG") from None
+        e = check_scan_header(im.format, im.mode, im.size, meta.canvas.px)
+        if e:
+            raise ConversionError(source, e[0][0], "Pass --canvas-px equal to the scan's size, or record the scan of the cell")
+        w = scan_polarity_warning(np.asarray(im, dtype=np.uint8))
+        if w:
+            warns.append(w)
     t0 = int(t_ns[0])
     try:
         traj = Trajectory(t=(t_ns - t0).astype(np.float64) / 1e9, pos=pos, quat=quat)
@@ -152,6 +203,6 @@ def write_converted(
         extra=extra,
     )
     try:
-        return write_sample(out, Sample(trajectory=traj, meta=sample_meta, scan_png=scan_png))
+        return write_sample(out, Sample(trajectory=traj, meta=sample_meta, scan_png=scan_png)), warns
     except ValueError as e:
         raise ConversionError(source, f"cannot write the log ({e})", "Check the input timestamps and values") from None

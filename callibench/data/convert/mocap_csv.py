@@ -14,15 +14,19 @@ exports leave cells blank where a marker was occluded).
 from __future__ import annotations
 
 import csv
+import decimal
 import math
 import os
+import re
 from dataclasses import dataclass, fields
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
 
+from ...geometry import check_quat_tol, unit_quat_problem
 from ...trajectory import UNIT_QUAT_TOL
+from ..bounds import DEFAULT_LIMITS, Limits
 from ._common import ConversionResult, MetaOptions, write_converted
 from .calibration import Calibration
 from .errors import ConversionError
@@ -31,6 +35,10 @@ __all__ = ["CsvColumns", "TIME_UNITS_NS", "POSITION_UNITS_MM", "read_mocap_csv",
 
 TIME_UNITS_NS: dict[str, int] = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 POSITION_UNITS_MM: dict[str, float] = {"m": 1000.0, "mm": 1.0}
+# A number as exports write it: optional sign, digits with one optional point, optional exponent;
+# or nan/inf. Python's float() also takes '1_000' and non-ASCII digits, which no export writes.
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.IGNORECASE | re.ASCII)
+_MAX_TIME_EXP = 20  # |time| below 1e20 in its unit before scaling: beyond, no clock (the ns result must fit int64)
 
 
 @dataclass(frozen=True)
@@ -74,10 +82,9 @@ def _cell_float(path: Path, line: int, col: str, cell: str) -> float:
     s = cell.strip()
     if s == "":
         return math.nan
-    try:
-        return float(s)
-    except ValueError:
-        raise ConversionError(path, f"line {line} column {col!r} is {cell!r}, not a number", "Repair the cell or re-export the CSV") from None
+    if not _NUMBER.fullmatch(s):
+        raise ConversionError(path, f"line {line} column {col!r} is {cell[:40]!r}, not a number", "Repair the cell or re-export the CSV")
+    return float(s)
 
 
 def _cell_time_ns(path: Path, line: int, col: str, cell: str, scale: int) -> int | None:
@@ -85,13 +92,22 @@ def _cell_time_ns(path: Path, line: int, col: str, cell: str, scale: int) -> int
     s = cell.strip()
     if s == "":
         return None
+    if not _NUMBER.fullmatch(s):
+        raise ConversionError(path, f"line {line} column {col!r} is {cell[:40]!r}, not a number", "Repair the cell or re-export the CSV")
     try:
         d = Decimal(s)
-    except InvalidOperation:
-        raise ConversionError(path, f"line {line} column {col!r} is {cell!r}, not a number", "Repair the cell or re-export the CSV") from None
+    except InvalidOperation:  # pragma: no cover - the pattern admits only Decimal syntax
+        raise ConversionError(path, f"line {line} column {col!r} is {cell[:40]!r}, not a number", "Repair the cell or re-export the CSV") from None
     if not d.is_finite():
         return None
-    return int((d * scale).to_integral_value(rounding=ROUND_HALF_EVEN))
+    if d != 0 and d.adjusted() >= _MAX_TIME_EXP:
+        raise ConversionError(path, f"line {line} column {col!r} is {cell[:40]!r}, beyond any clock (|t| >= 1e{_MAX_TIME_EXP})", "Check the time column and --time-unit")
+    # Exact: an own context with enough digits, so no rounding and no Overflow trap.
+    ctx = decimal.Context(prec=60, Emax=10**6, Emin=-(10**6))
+    ns = int(ctx.multiply(d, Decimal(scale)).to_integral_value(rounding=ROUND_HALF_EVEN, context=ctx))
+    if not -(2**63) <= ns < 2**63:
+        raise ConversionError(path, f"line {line} column {col!r} is {cell[:40]!r}, beyond the int64 ns range", "Check the time column and --time-unit")
+    return ns
 
 
 def read_mocap_csv(
@@ -119,6 +135,14 @@ def read_mocap_csv(
         quat_tol: tolerance on |q| - 1 before a quaternion counts as corrupt.
     """
     path = Path(path)
+    if not isinstance(delimiter, str) or len(delimiter) != 1 or delimiter in ('"', "\r", "\n"):
+        raise ConversionError(path, f"--delimiter {delimiter!r} is not one character (other than a quote or a line break)", "Give one character, e.g. ',' ';' or '\\t'")
+    if isinstance(skip_rows, bool) or not isinstance(skip_rows, int) or skip_rows < 0:
+        raise ConversionError(path, f"--skip-rows {skip_rows!r} is not an integer >= 0", "Give the number of preamble lines before the header row")
+    try:
+        quat_tol = check_quat_tol(quat_tol)
+    except (TypeError, ValueError) as e:
+        raise ConversionError(path, f"--quat-tol: {e}", "The default is 1e-3") from None
     if time_unit not in TIME_UNITS_NS:
         raise ValueError(f"time_unit must be one of {list(TIME_UNITS_NS)}, got {time_unit!r}")
     if position_unit not in POSITION_UNITS_MM:
@@ -128,10 +152,14 @@ def read_mocap_csv(
     t_list: list[int] = []
     vals: list[list[float]] = []
     dropped: list[int] = []
+    if path.is_dir():
+        raise ConversionError(path, "is a folder, not a CSV file", "Give the CSV files themselves (e.g. DIR/*.csv)")
     try:
         f = open(path, newline="", encoding="utf-8-sig")
     except FileNotFoundError:
         raise ConversionError(path, "no such CSV file", "Check the path") from None
+    except OSError as e:
+        raise ConversionError(path, f"cannot open the CSV ({e.strerror})", "Check the path and its permissions") from None
     with f:
         reader = csv.reader(f, delimiter=delimiter)
         header: list[str] | None = None
@@ -184,14 +212,13 @@ def read_mocap_csv(
                         "Sort the rows by time and remove duplicate frames",
                     )
                 q = v[3:]
-                qn = math.sqrt(sum(c * c for c in q))
-                if qn < 1e-12:
-                    raise ConversionError(path, f"line {line}: quaternion ({', '.join(names[4:])}) is zero", "Export unit quaternions (x, y, z, w)")
-                if abs(qn - 1.0) > quat_tol:
+                why, qn = unit_quat_problem(q, quat_tol)
+                if why is not None:
                     raise ConversionError(
                         path,
-                        f"line {line}: quaternion ({', '.join(names[4:])}) is not unit (norm {qn:.6g}, tolerance {quat_tol})",
-                        "Check the quaternion columns and their order, or raise --quat-tol for coarsely rounded exports",
+                        f"line {line}: columns ({', '.join(names[4:])}) hold a {why}",
+                        "Export unit quaternions (x, y, z, w)" if "zero" in why
+                        else "Check the quaternion columns and their order, or raise --quat-tol for coarsely rounded exports",
                     )
                 t_list.append(t)
                 vals.append(v[:3] + [c / qn for c in q])
@@ -224,12 +251,15 @@ def convert_mocap_csv(
     drop_nonfinite: bool = False,
     quat_tol: float = UNIT_QUAT_TOL,
     overwrite: bool = False,
+    limits: Limits = DEFAULT_LIMITS,
 ) -> ConversionResult:
     """Convert a mocap CSV into a CalliTraj log at ``output`` (atomically).
 
     Positions are converted to mm, times to ns, then the calibration maps the tracked
     body's poses to brush-tip poses in the paper frame. ``meta.sample_id`` None means the
-    CSV's file name without suffix. Other arguments as :func:`read_mocap_csv`.
+    CSV's file name without suffix. ``limits`` bounds duration and frame count; positions must
+    lie in the canvas cell plus its margin (docs/callitraj-format.md, "Bounds"). Other
+    arguments as :func:`read_mocap_csv`.
     """
     from ... import __version__
 
@@ -264,7 +294,7 @@ def convert_mocap_csv(
         },
         "notes": notes,
     }
-    out = write_converted(
+    out, warns = write_converted(
         output,
         source=str(path),
         t_ns=poses.t_ns,
@@ -275,5 +305,6 @@ def convert_mocap_csv(
         generator=f"callibench.convert.mocap_csv {__version__}",
         extra=extra,
         overwrite=overwrite,
+        limits=limits,
     )
-    return ConversionResult(path=out, n_poses=int(len(poses.t_ns)), n_dropped=poses.n_dropped, notes=notes)
+    return ConversionResult(path=out, n_poses=int(len(poses.t_ns)), n_dropped=poses.n_dropped, notes=notes, warnings=warns)

@@ -19,7 +19,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ...geometry import check_quat_tol, unit_quat_problem
 from ...trajectory import UNIT_QUAT_TOL
+from ..bounds import DEFAULT_LIMITS, Limits
 from ._common import ConversionResult, MetaOptions, scan_to_png, write_converted
 from .calibration import Calibration
 from .errors import ConversionError
@@ -58,6 +60,7 @@ def _open(path: Path) -> Any:
         raise ConversionError(
             path, f"unrecognised bag suffix {path.suffix!r}", "Give a ROS 1 .bag file, a ROS 2 bag directory, or a ROS 2 .db3/.mcap file"
         )
+    _check_mcap_storage(path)
     try:
         reader = AnyReader([path])
         reader.open()
@@ -66,6 +69,19 @@ def _open(path: Path) -> Any:
             path, f"not a readable ROS bag ({type(e).__name__}: {e})", "Check that the bag is complete (reindex a ROS 1 bag, or `ros2 bag reindex`)"
         ) from None
     return reader
+
+
+def _check_mcap_storage(path: Path) -> None:
+    """MCAP storage carries CRCs (rosbags does not check them): verify them before reading, so a
+    damaged byte is an error instead of a changed pose."""
+    from ..mcap_io import CallitrajFormatError, _load_records
+
+    files = [path] if path.is_file() and path.suffix == ".mcap" else sorted(path.glob("*.mcap")) if path.is_dir() else []
+    for f in files:
+        try:
+            _load_records(f, DEFAULT_LIMITS, decode_chunks=True)
+        except (CallitrajFormatError, FileNotFoundError) as e:
+            raise ConversionError(path, f"MCAP storage {f.name} is damaged ({str(e).split(': ', 1)[-1]})", "Re-record the bag, or restore it from a copy") from None
 
 
 def list_topics(path: str | os.PathLike) -> dict[str, str]:
@@ -107,6 +123,7 @@ def convert_rosbag(
     meta: MetaOptions | None = None,
     quat_tol: float = UNIT_QUAT_TOL,
     overwrite: bool = False,
+    limits: Limits = DEFAULT_LIMITS,
 ) -> ConversionResult:
     """Convert one ROS bag into a CalliTraj log at ``output``.
 
@@ -123,6 +140,8 @@ def convert_rosbag(
         meta: metadata options; ``sample_id`` None means the bag's name without suffix.
         quat_tol: tolerance on |q| - 1 before a quaternion counts as corrupt.
         overwrite: replace an existing output file.
+        limits: resource bounds (duration, frames); positions must lie in the canvas cell plus its
+            margin, and the scan must be the canvas's size (docs/callitraj-format.md, "Bounds").
 
     Returns:
         ConversionResult with the path written, the pose count and notes.
@@ -134,6 +153,10 @@ def convert_rosbag(
     meta = meta or MetaOptions()
     if time_source not in ("header", "receive"):
         raise ValueError(f"time_source must be 'header' or 'receive', got {time_source!r}")
+    try:
+        quat_tol = check_quat_tol(quat_tol)
+    except (TypeError, ValueError) as e:
+        raise ConversionError(path, f"--quat-tol: {e}", "The default is 1e-3") from None
     reader = _open(path)
     try:
         topics = {t: info.msgtype or "" for t, info in reader.topics.items()}
@@ -179,13 +202,12 @@ def convert_rosbag(
                     raise ConversionError(
                         path, f"{where} message {i} has a non-finite pose field (position {xyz}, orientation {q})", "Drop or repair that message"
                     )
-                norm = math.sqrt(sum(c * c for c in q))
-                if norm < 1e-12:
-                    raise ConversionError(path, f"{where} message {i} field pose.orientation is a zero quaternion", "Record a unit quaternion (x, y, z, w)")
-                if abs(norm - 1.0) > quat_tol:
+                why, norm = unit_quat_problem(q, quat_tol)
+                if why is not None:
                     raise ConversionError(
-                        path, f"{where} message {i} field pose.orientation is not a unit quaternion (norm {norm:.6g}, tolerance {quat_tol})",
-                        "Normalise orientations at the source, or raise --quat-tol if the data is only coarsely rounded",
+                        path, f"{where} message {i} field pose.orientation is a {why}",
+                        "Record a unit quaternion (x, y, z, w)" if "zero" in why
+                        else "Normalise orientations at the source, or raise --quat-tol if the data is only coarsely rounded",
                     )
                 frame = msg.header.frame_id
                 if first_frame is None:
@@ -253,7 +275,7 @@ def convert_rosbag(
         "scan": scan_info,
         "notes": notes,
     }
-    out = write_converted(
+    out, warns = write_converted(
         output,
         source=str(path),
         t_ns=t_ns,
@@ -265,5 +287,6 @@ def convert_rosbag(
         extra=extra,
         scan_png=scan_png,
         overwrite=overwrite,
+        limits=limits,
     )
-    return ConversionResult(path=out, n_poses=int(len(t_ns)), notes=notes)
+    return ConversionResult(path=out, n_poses=int(len(t_ns)), notes=notes, warnings=warns)

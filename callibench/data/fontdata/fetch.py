@@ -54,7 +54,19 @@ class FetchError(RuntimeError):
 
 
 class UnsafeArchiveError(FetchError):
-    """A tarball member would escape the cache or is a link or special file."""
+    """A tarball member would escape the cache, is a link or special file, or repeats a path."""
+
+
+class ArchiveError(FetchError):
+    """A tarball is malformed (not gzip/tar, truncated, recursive headers) or exceeds a bound."""
+
+
+# Bounds on one archive (docs/font-data.md): the pinned packages hold about 10,000 files and
+# unpack to under 35 MB at a ratio under 3 (measured); a tarball beyond these is refused before it fills
+# the disk. Raise them through safe_extract's arguments for a larger package.
+ARCHIVE_MAX_MEMBERS = 20_000
+ARCHIVE_MAX_BYTES = 1 << 30
+ARCHIVE_MAX_RATIO = 100.0
 
 
 @dataclass(frozen=True)
@@ -164,49 +176,97 @@ def _member_relpath(name: str) -> PurePosixPath | None:
     return PurePosixPath(*parts) if parts else None
 
 
-def safe_extract(tarball: Path, dest: Path, *, progress: bool = False, desc: str = "") -> dict[str, list]:
+def safe_extract(
+    tarball: Path,
+    dest: Path,
+    *,
+    progress: bool = False,
+    desc: str = "",
+    max_members: int = ARCHIVE_MAX_MEMBERS,
+    max_bytes: int = ARCHIVE_MAX_BYTES,
+    max_ratio: float = ARCHIVE_MAX_RATIO,
+) -> dict[str, list]:
     """Extract an npm tarball into the (new, empty) folder ``dest``, member by member.
 
     Only regular files and folders are accepted; symbolic links, hard links, devices and
-    FIFOs, absolute paths and '..' components raise UnsafeArchiveError before anything is
-    written for that member, and every target path is checked to resolve inside ``dest``.
+    FIFOs, absolute paths, '..' components and two members landing on one path raise
+    UnsafeArchiveError before anything is written, and every target path is checked to
+    resolve inside ``dest``. More than ``max_members`` members, more than ``max_bytes`` in
+    all, or more than ``max_ratio`` times the tarball's size, and a malformed archive (not
+    gzip/tar, truncated, chained headers), raise ArchiveError, also before anything is written.
     The top folder of the archive ("package/") is stripped.
 
     Returns the manifest ``{relative path: [size bytes, sha256 hex]}`` of what was written.
     """
+    import zlib
+
     from tqdm import tqdm
 
     dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
-    root = dest.resolve()
+    tarball = Path(tarball)
+    packed = max(tarball.stat().st_size, 1)
+    budget = min(max_bytes, int(max_ratio * packed))
+    malformed = (tarfile.TarError, EOFError, OSError, zlib.error, RecursionError, ValueError, UnicodeError)
+    try:
+        tf = tarfile.open(tarball, "r:*")
+    except malformed as e:
+        raise ArchiveError(f"{tarball.name} is not a readable tar archive ({type(e).__name__}: {e}); delete it to fetch it again") from None
     files: dict[str, list] = {}
-    with tarfile.open(tarball, "r:*") as tf:
-        members = tf.getmembers()
-        for m in members:  # validate everything before writing anything
-            if not (m.isfile() or m.isdir()):
-                kind = "link" if (m.issym() or m.islnk()) else "special file"
-                raise UnsafeArchiveError(f"tar member {m.name!r} in {tarball.name} is a {kind}; refusing the archive")
-            rel = _member_relpath(m.name)
-            if rel is not None and not (root / rel).resolve().is_relative_to(root):
-                raise UnsafeArchiveError(f"tar member {m.name!r} resolves outside the cache; refusing the archive")
-        for m in tqdm(members, desc=desc or f"extract {tarball.name}", unit="file", disable=not progress, leave=False):
-            rel = _member_relpath(m.name)
-            if rel is None:
-                continue
-            target = root / rel
-            if m.isdir():
-                target.mkdir(parents=True, exist_ok=True)
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            src = tf.extractfile(m)
-            if src is None:  # pragma: no cover - isfile() members always have data
-                raise UnsafeArchiveError(f"tar member {m.name!r} has no data")
-            h = hashlib.sha256()
-            with src, open(target, "wb") as out:
-                for block in iter(lambda: src.read(1 << 20), b""):
-                    h.update(block)
-                    out.write(block)
-            files[rel.as_posix()] = [int(m.size), h.hexdigest()]
+    with tf:
+        members: list[tarfile.TarInfo] = []
+        seen: dict[str, str] = {}
+        total = 0
+        root = dest.resolve() if dest.exists() else (dest.parent.resolve() / dest.name)
+        try:
+            for m in tf:  # validate everything before writing anything
+                members.append(m)
+                if len(members) > max_members:
+                    raise ArchiveError(f"{tarball.name} has more than {max_members} members; refusing the archive")
+                if not (m.isfile() or m.isdir()):
+                    kind = "link" if (m.issym() or m.islnk()) else "special file"
+                    raise UnsafeArchiveError(f"tar member {m.name!r} in {tarball.name} is a {kind}; refusing the archive")
+                rel = _member_relpath(m.name)
+                if rel is None:
+                    continue
+                # Lexical check only: '..' and absolute names are refused above and links are refused,
+                # so nothing can lead outside ``dest`` (a resolve() per member made 20,000 members slow).
+                if not (root / rel).is_relative_to(root):
+                    raise UnsafeArchiveError(f"tar member {m.name!r} resolves outside the cache; refusing the archive")
+                key = rel.as_posix()
+                if key in seen and not (m.isdir() and seen[key] == "dir"):
+                    raise UnsafeArchiveError(f"tar members {seen.get(key + '#name', key)!r} and {m.name!r} in {tarball.name} land on one path; refusing the archive")
+                seen[key], seen[key + "#name"] = ("dir" if m.isdir() else "file"), m.name
+                total += int(m.size) if m.isfile() else 0
+                if total > budget:
+                    raise ArchiveError(
+                        f"{tarball.name} unpacks to more than {budget} bytes (bounds: {max_bytes} bytes, {max_ratio:g} x its "
+                        f"{packed} bytes); refusing the archive"
+                    )
+        except malformed as e:
+            raise ArchiveError(f"{tarball.name} is malformed ({type(e).__name__}: {e}); delete it to fetch it again") from None
+        dest.mkdir(parents=True, exist_ok=True)
+        root = dest.resolve()
+        try:
+            for m in tqdm(members, desc=desc or f"extract {tarball.name}", unit="file", disable=not progress, leave=False):
+                rel = _member_relpath(m.name)
+                if rel is None:
+                    continue
+                target = root / rel
+                if m.isdir():
+                    target.mkdir(parents=True, exist_ok=True)
+                    continue
+                target.parent.mkdir(parents=True, exist_ok=True)
+                src = tf.extractfile(m)
+                if src is None:  # pragma: no cover - isfile() members always have data
+                    raise UnsafeArchiveError(f"tar member {m.name!r} has no data")
+                h = hashlib.sha256()
+                with src, open(target, "wb") as out:
+                    for block in iter(lambda: src.read(1 << 20), b""):
+                        h.update(block)
+                        out.write(block)
+                files[rel.as_posix()] = [int(m.size), h.hexdigest()]
+        except (tarfile.TarError, EOFError, zlib.error) as e:
+            raise ArchiveError(f"{tarball.name} is truncated or corrupt ({type(e).__name__}: {e}); delete it to fetch it again") from None
     return files
 
 
