@@ -47,6 +47,7 @@ __all__ = [
     "resize_area",
     "stroke_trajectories",
     "build_synth_strokes",
+    "planned_split_rows",
     "font_character_pools",
     "build_font_strokes",
     "no_jitter_appearance",
@@ -126,6 +127,60 @@ def _render_strokes(trajs: Sequence[Trajectory], canvas: Canvas, seed: int) -> l
     return [r.ink for r in simulate_batch(list(trajs), BrushParams(), canvas, seed)]
 
 
+def _plan_index(sample_id: str) -> int:
+    """The plan index in a CalliTraj-synth id ``<calligrapher>-<index>-<char hex>`` (else a large number)."""
+    parts = sample_id.rsplit("-", 2)
+    return int(parts[1]) if len(parts) == 3 and parts[1].isdigit() else 10**9
+
+
+def planned_split_rows(root: str | os.PathLike, split: str, n: int | None = None):
+    """Rows (sample_id, path) of ``split`` of a CalliTraj-synth root, in plan order, for logs already written.
+
+    With ``splits.json`` present these are its rows. While the root is still being built
+    (``synth.json`` there, no tables yet), the split is computed exactly as the builder will:
+    the seed's plan (:func:`callibench.data.synth.build.plan_dataset`) gives every sample's
+    calligrapher, and :func:`callibench.data.dataset.make_splits` with the root's seed splits
+    them; the character pool's crc32 is checked against ``synth.json`` first. ``n`` is the
+    number of samples the build was asked for (read from ``synth.json`` when it records it).
+    """
+    import pandas as pd
+    import zlib
+
+    from callibench.data.dataset import SPLITS_NAME, load_splits, make_splits
+
+    root = Path(root)
+    if (root / SPLITS_NAME).exists():
+        from callibench.data.dataset import load_index
+
+        idx = load_index(root)
+        ids = set(load_splits(root)["splits"].get(split, []))
+        if not ids:
+            raise ValueError(f"{root / SPLITS_NAME}: split {split!r} is empty or missing")
+        rows = idx[idx["sample_id"].isin(ids)][["sample_id", "path"]]
+    else:
+        from callibench.data.synth.build import candidate_characters, plan_dataset, stroke_count
+
+        man_file = root / "synth.json"
+        if not man_file.is_file():
+            raise FileNotFoundError(f"{root}: neither splits.json nor synth.json; build the root's tables with `callibench data index {root}`")
+        man = json.loads(man_file.read_text("utf-8"))
+        pool = candidate_characters()
+        crc = f"{zlib.crc32(''.join(pool).encode()):08x}"
+        if man.get("pool", {}).get("crc32") != crc:
+            raise ValueError(f"{man_file}: field 'pool.crc32' is {man.get('pool', {}).get('crc32')!r}, this machine's pool gives {crc}; wait for the build to write splits.json")
+        n_plan = man.get("n", n)
+        if n_plan is None:
+            raise ValueError(f"{man_file}: no field 'n' (samples planned); pass the build's --n")
+        specs = plan_dataset(int(n_plan), int(man["seed"]), pool, max_strokes=man.get("max_strokes"), strokes_of=stroke_count)
+        index = pd.DataFrame({"sample_id": [sp.sample_id for sp in specs], "calligrapher": [sp.calligrapher for sp in specs]})
+        ids = set(make_splits(index, seed=int(man["seed"]))["splits"][split])
+        rows = pd.DataFrame([(sp.sample_id, f"logs/{sp.calligrapher}/{sp.sample_id}.mcap") for sp in specs if sp.sample_id in ids],
+                            columns=["sample_id", "path"])
+        rows = rows[[(root / p).is_file() for p in rows["path"]]]
+    order = sorted(range(len(rows)), key=lambda i: (_plan_index(rows.iloc[i]["sample_id"]), rows.iloc[i]["sample_id"]))
+    return rows.iloc[order].reset_index(drop=True)
+
+
 def build_synth_strokes(
     root: str | os.PathLike,
     split: str,
@@ -135,11 +190,13 @@ def build_synth_strokes(
     max_logs: int | None = None,
     max_strokes: int | None = None,
     keep_trajectories: bool = False,
+    planned_n: int | None = None,
     cache: str | os.PathLike | None = None,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
 ) -> StrokeSet:
-    """Every stroke of the first ``max_logs`` logs of ``split`` (index order), rendered and cached.
+    """Every stroke of the first ``max_logs`` logs of ``split`` (plan order, :func:`planned_split_rows`),
+    rendered and cached.
 
     Args:
         root: a CalliTraj dataset root; split: its split name ("train", "collected", ...).
@@ -147,17 +204,17 @@ def build_synth_strokes(
         pad_frames: frames added before and after each pen-down segment.
         max_logs, max_strokes: caps (None = all).
         keep_trajectories: also keep each stroke's Trajectory (for evaluation).
+        planned_n: the build's sample count, for a root still being built (see :func:`planned_split_rows`).
         cache: cache folder (default :func:`default_cache`).
     """
-    from callibench.data.dataset import CalliTrajDataset
     from callibench.data.mcap_io import read_sample
     from callibench.sim import SIM_VERSION
 
-    ds = CalliTrajDataset(root, split)
+    all_rows = planned_split_rows(root, split, planned_n)
     cache_dir = Path(cache or default_cache()) / "synth"
     cache_dir.mkdir(parents=True, exist_ok=True)
     settings = {"v": CACHE_VERSION, "px": image_px, "pad": pad_frames, "m": M_CONTROL, "sim": SIM_VERSION, "brush": "default", "seed": 0}
-    rows = ds.index if max_logs is None else ds.index.iloc[:max_logs]
+    rows = all_rows if max_logs is None else all_rows.iloc[:max_logs]
     keys: list[str] = []
     images, controls, durs, trajs = [], [], [], []
     skipped: Counter = Counter()
@@ -236,7 +293,9 @@ def build_synth_strokes(
         "dataset": "CalliTraj-synth (synthetic)",
         "root": str(root),
         "split": split,
+        "tables": "splits.json" if (Path(root) / "splits.json").exists() else "planned (synth.json + make_splits)",
         "n_logs": len(digests),
+        "first_ids": [r for r in rows["sample_id"].iloc[:3]],
         "n_strokes": len(keys),
         "logs_hash": hashlib.sha256("".join(digests).encode()).hexdigest()[:16],
         "settings": settings,

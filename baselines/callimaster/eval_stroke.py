@@ -147,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-synth", type=int, default=60)
     ap.add_argument("--n-font", type=int, default=60)
     ap.add_argument("--cache", default=None)
+    ap.add_argument("--planned-n", type=int, default=None, help="see train.py --planned-n")
     ap.add_argument("--out", default=str(HERE / "results"))
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     px = models["stage2"].config.image_px
 
     synth = build_synth_strokes(args.root, args.split, image_px=px, max_strokes=args.n_synth, keep_trajectories=True,
-                                cache=args.cache, progress=False)
+                                planned_n=args.planned_n, cache=args.cache, progress=False)
     st3 = conf["stage3"]
     _, held = font_character_pools(int(st3["n_train_chars"]), int(st3["n_held_chars"]), seed=int(st3.get("pool_seed", 0)))
     font = build_font_strokes(held, image_px=px, render_px=int(st3["render_px"]), keep_full=True, max_strokes=args.n_font,

@@ -158,7 +158,8 @@ def run_stage2(args: argparse.Namespace, conf: dict[str, Any], log) -> Path:
     st = conf["stage2"]
     mc = StrokeConfig.from_dict(conf["model"])
     data = build_synth_strokes(args.root, st.get("split", "train"), image_px=mc.image_px, max_logs=st.get("max_logs"),
-                               max_strokes=st.get("max_strokes"), cache=args.cache, progress=not args.quiet, log=log)
+                               max_strokes=st.get("max_strokes"), planned_n=args.planned_n, cache=args.cache,
+                               progress=not args.quiet, log=log)
     log(f"stage II data: {len(data)} strokes from {data.sources['n_logs']} logs of {args.root} "
         f"split {data.sources['split']}; skipped {dict(data.skipped)}")
     if len(data) == 0:
@@ -230,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init", help="Stage III: start from this g_phi folder (default OUT/stage2-<config>)")
     ap.add_argument("--surrogate", default=None, help="frozen contact surrogate folder (default: the committed small one)")
     ap.add_argument("--cache", default=None, help="stroke render cache (default ~/.cache/callibench/callimaster)")
+    ap.add_argument("--planned-n", type=int, default=None,
+                    help="for a CalliTraj-synth root still being built: its --n, so the split is computed from the plan")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=None, help="stop each stage after this many steps (resumable)")
