@@ -145,7 +145,7 @@ def bench_rows(args: argparse.Namespace) -> int:
     try:
         from callibench.eval.splits import load_split
     except ImportError:  # before the evaluation package move
-        from callibench.evaluate import load_split
+        from callibench.eval.splits import load_split
 
     committed = [json.loads(s) for s in Path(args.rows).read_text().splitlines() if s.strip()][: args.n]
     r0 = committed[0]

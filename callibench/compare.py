@@ -27,7 +27,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .leaderboard import _TITLES, _finite, _group_key, _one, bootstrap_ci
+from .eval.results import is_finite_number, line_key, shared_value
+from .leaderboard import METRIC_TITLES, bootstrap_ci
 
 __all__ = ["MetricComparison", "Comparison", "paired_bootstrap_ci", "compare_rows", "to_markdown", "plot_pairs"]
 
@@ -154,13 +155,13 @@ def compare_rows(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, An
 
     ia, ib = _index(rows_a, "A"), _index(rows_b, "B")
     for key in SAME_FIELDS:
-        va, vb = _one(rows_a, key, "run A"), _one(rows_b, key, "run B")
+        va, vb = shared_value(rows_a, key, "run A"), shared_value(rows_b, key, "run B")
         if json.dumps(va, sort_keys=True) != json.dumps(vb, sort_keys=True):
             raise ValueError(f"runs are not comparable: {key!r} is {va!r} in A and {vb!r} in B")
     common = sorted(set(ia) & set(ib))
     names = list(metrics) if metrics else [
-        m for m in METRICS if any(_finite((ia[s].get("metrics") or {}).get(m)) and
-                                  _finite((ib[s].get("metrics") or {}).get(m)) for s in common)]
+        m for m in METRICS if any(is_finite_number((ia[s].get("metrics") or {}).get(m)) and
+                                  is_finite_number((ib[s].get("metrics") or {}).get(m)) for s in common)]
     out = Comparison(label_a=_label(rows_a), label_b=_label(rows_b), dataset=rows_a[0].get("dataset"),
                      split=rows_a[0].get("split"), synthetic=bool(rows_a[0].get("synthetic")),
                      n_a=len(ia), n_b=len(ib), n_common=len(common), only_a=len(set(ia) - set(ib)),
@@ -170,11 +171,11 @@ def compare_rows(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, An
         spec = get_metric(m)
         va = [(ia[s].get("metrics") or {}).get(m) for s in common]
         vb = [(ib[s].get("metrics") or {}).get(m) for s in common]
-        ok = [i for i in range(len(common)) if _finite(va[i]) and _finite(vb[i])]
+        ok = [i for i in range(len(common)) if is_finite_number(va[i]) and is_finite_number(vb[i])]
         a = np.array([va[i] for i in ok], dtype=np.float64)
         b = np.array([vb[i] for i in ok], dtype=np.float64)
-        miss_a = sum(not _finite(v) for v in va)
-        miss_b = sum(not _finite(v) for v in vb)
+        miss_a = sum(not is_finite_number(v) for v in va)
+        miss_b = sum(not is_finite_number(v) for v in vb)
         if not ok:
             out.metrics.append(MetricComparison(m, spec.higher_is_better, 0, miss_a, miss_b, None, None, None, None,
                                                 None, 0, 0, 0, None, "no pairs"))
@@ -248,7 +249,7 @@ def plot_pairs(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]
     common = sorted(set(ia) & set(ib))
     for ax, m in zip(axes.flat, names):
         pts = [((ia[s].get("metrics") or {}).get(m), (ib[s].get("metrics") or {}).get(m)) for s in common]
-        pts = [(x, y) for x, y in pts if _finite(x) and _finite(y)]
+        pts = [(x, y) for x, y in pts if is_finite_number(x) and is_finite_number(y)]
         xs, ys = np.array([p[1] for p in pts]), np.array([p[0] for p in pts])
         ax.scatter(xs, ys, s=10, alpha=0.7)
         lo, hi = float(min(xs.min(), ys.min())), float(max(xs.max(), ys.max()))
@@ -292,7 +293,7 @@ def reference_comparisons(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000,
     for r in rows:
         if _family(r.get("protocol")) == "forward":
             continue
-        by.setdefault((r.get("dataset"), r.get("split")), {}).setdefault(_group_key(r), []).append(r)
+        by.setdefault((r.get("dataset"), r.get("split")), {}).setdefault(line_key(r), []).append(r)
     out: list[str] = []
     for (ds, split), lines in sorted(by.items(), key=lambda kv: (str(kv[0][0]), str(kv[0][1]))):
         refs = [k for k, v in lines.items() if v[0].get("is_reference")]
@@ -316,7 +317,7 @@ def reference_comparisons(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000,
                     cells.append(f"{m.diff:+.4f} [{m.diff_low:+.4f}, {m.diff_high:+.4f}] {mark}")
                 names = [m.metric for m in c.metrics]
                 if not table:
-                    arrows = [f"{_TITLES.get(n, n)}{' (' + get_metric(n).unit + ')' if get_metric(n).unit else ''} "
+                    arrows = [f"{METRIC_TITLES.get(n, n)}{' (' + get_metric(n).unit + ')' if get_metric(n).unit else ''} "
                               f"{'↑' if get_metric(n).higher_is_better else '↓'}" for n in names]
                     table += ["| line | reference | pairs (failed: line, ref) | " + " | ".join(f"Δ {a}" for a in arrows) + " |",
                               "|---|---|---|" + "---|" * len(names)]

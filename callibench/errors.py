@@ -1,5 +1,15 @@
-"""Exceptions shared across the package (kept out of cli.py so that `python -m callibench.cli`,
-which loads cli.py a second time as __main__, still catches the same class)."""
+"""Exceptions shared across the package, and the one "did you mean" helper.
+
+Kept out of cli.py so that `python -m callibench.cli`, which loads cli.py a second time as
+__main__, still catches the same class.
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Iterable
+
+__all__ = ["CliError", "ResultsBusyError", "suggest"]
 
 
 class CliError(Exception):
@@ -9,3 +19,13 @@ class CliError(Exception):
 class ResultsBusyError(RuntimeError):
     """Another process is appending to the same results file (see ``atomic.run_lock``);
     printed as one line by the CLI, exit status 2."""
+
+
+def suggest(name: str, choices: Iterable[str], *, n: int = 3, cutoff: float = 0.5) -> str:
+    """``"; did you mean 'a' or 'b'?"`` for the closest of ``choices`` to ``name``, or ``""``.
+
+    One wording for every unknown-name message (methods, protocols, splits, metrics,
+    calibrations, logs). ``cutoff`` is difflib's similarity ratio in [0, 1].
+    """
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=n, cutoff=cutoff)
+    return f"; did you mean {' or '.join(map(repr, close))}?" if close else ""

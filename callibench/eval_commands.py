@@ -17,15 +17,21 @@ DEFAULT_RESULTS = "leaderboard/results"
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .cli import CliError
-    from .evaluate import PredictionDirMethod, evaluate, load_split, parse_shard, result_filename, summarize_rows
+    from .errors import CliError
+    from .eval.predictions import PredictionDirMethod
+    from .eval.results import parse_shard, result_filename
+    from .eval.runner import evaluate, summarize_rows
+    from .eval.splits import load_split
     from .methods import get_method
-    from .protocols import get_protocol
+    from .protocols import PROTOCOL_REGISTRY, get_protocol
 
     if (args.method is None) == (args.predictions is None):
         raise CliError("give exactly one of --method NAME or --predictions DIR")
     method = get_method(args.method) if args.method else PredictionDirMethod(args.predictions)
     protocol = get_protocol(args.protocol, calibration=args.calibration)
+    if protocol.name not in ("m", "s"):
+        raise CliError(f"protocol {protocol.name!r} rows are made by `{PROTOCOL_REGISTRY[protocol.name].run_by}`, "
+                       f"not by `callibench evaluate` (which takes m or s)")
     if not protocol.accepts(method.output):
         raise ValueError(f"method {method.name!r} outputs 6-DoF trajectories; it is scored under --protocol s only")
     shard = parse_shard(args.shard)
@@ -43,9 +49,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
-    from .cli import CliError
-    from .leaderboard import (load_result_rows, markdown_preamble, plot_bars, plot_figures, render_tables,
-                              result_files, summarize, write_all)
+    from .errors import CliError
+    from .leaderboard import load_result_rows, markdown_preamble, plot_bars, render_tables, result_files, summarize, write_all
 
     given = [Path(p) for p in list(args.results) + list(args.results_dir or [])]
     files = result_files(given or [Path(DEFAULT_RESULTS)])
@@ -77,6 +82,8 @@ def _leaderboard(args: argparse.Namespace) -> int:
     if args.plot:
         plot_bars(summary, args.metric, args.plot)
     if args.figures:
+        from .viz.figures import plot_figures
+
         by_dir: dict[Path, list[Path]] = {}
         for f in files:
             by_dir.setdefault(f.parent, []).append(f)
@@ -94,7 +101,7 @@ def _run_rows(spec: str) -> list[dict[str, Any]]:
     """Rows of one run given as a JSONL file, or a quoted glob of its shard files."""
     import glob
 
-    from .cli import CliError
+    from .errors import CliError
     from .leaderboard import load_result_rows
 
     paths = sorted(glob.glob(spec)) if any(ch in spec for ch in "*?[") else [spec]
@@ -121,10 +128,11 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _check_results(args: argparse.Namespace) -> int:
-    from .evaluate import check_results
+    from .eval.check import check_results
     from .leaderboard import result_files
 
-    problems, summary = check_results(result_files(args.files) if all(Path(f).exists() for f in args.files) else args.files)
+    files = result_files(args.files) if all(Path(f).exists() for f in args.files) else args.files
+    problems, summary = check_results(files, check_names=not args.any_name)
     for label, s in summary["runs"].items():
         print(f"{label}: {s['n']} of {s['expected']} samples, {s['failed']} failed")
     if problems:
@@ -212,6 +220,8 @@ def register(groups: dict[str, Any]) -> None:
                         "full coverage of the split, no duplicates, versions and hashes consistent. Exit 1 with "
                         "every problem listed.")
     p.add_argument("files", nargs="+", help="JSONL result files or folders of them")
+    p.add_argument("--any-name", action="store_true",
+                   help="do not hold file names to the <method>__<dataset>__<split>__<protocol>... pattern")
     p.set_defaults(func=_check_results)
 
     p = root.add_parser("methods", help="list registered methods", description="List built-in and entry-point methods.")

@@ -1,8 +1,10 @@
-"""Result rows -> the paper's leaderboard tables (Markdown, LaTeX, HTML, CSV), a bar plot and
-Fig. 5-style figures.
+"""Result rows -> the paper's leaderboard tables (Markdown, LaTeX, HTML, CSV) and a bar plot
+(Fig. 5-style figures: :mod:`callibench.viz.figures`).
 
 Tables are built from stored rows only, never by rerunning a method. Rows are grouped into
-lines by (dataset, split, method, protocol, calibration[, arm, control rate]); rows of the
+lines by :func:`callibench.eval.results.line_key` (dataset, split, method, protocol,
+calibration[, arm, control rate]) and every row of a line must agree on
+:data:`callibench.eval.results.CONSISTENT_FIELDS` (the list ``check-results`` uses); rows of the
 shards of one run merge here (the loader takes every file; a sample present twice is an
 error). Each cell is the mean over the samples where the value applies with a seeded
 percentile-bootstrap 95% interval of the mean; every line shows ``n`` (samples with a row,
@@ -40,6 +42,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from .eval.results import CONSISTENT_FIELDS, group_lines, is_finite_number, line_label, read_rows, robot_info, shared_value
+
 __all__ = [
     "GroupSummary",
     "MetricStat",
@@ -59,10 +63,10 @@ __all__ = [
     "to_html",
     "to_csv",
     "plot_bars",
-    "plot_figures",
+    "METRIC_TITLES",
+    "data_label",
 ]
 
-GROUP_KEY = ("dataset", "split", "method", "protocol", "calibration")
 FONT_SPLITS = ("regular", "running", "cursive", "clerical")
 INK_COLUMNS = ("cldice", "psnr", "enc")
 TRAJ_COLUMNS = ("xyz_cosine", "rmse", "frechet", "orientation_mae")
@@ -75,9 +79,6 @@ ROBOT_FIELDS: dict[str, tuple[str, bool, int]] = {
     "limit_violations": ("", False, 2),
 }
 ROBOT_LABEL_FIELDS: tuple[str, ...] = ("arm", "control_rate_hz")
-# Fields that every row of one line must share (missing fields read as null).
-CONSISTENT = ("method_version", "protocol_version", "protocol_hash", "metric_versions", "dataset_hash", "seed",
-              "calibration_hash", "brush_hash", "encoder_version", "split_ids_hash", "is_reference", "synthetic")
 FILES = {"md": "README.md", "tex": "leaderboard.tex", "html": "index.html", "csv": "leaderboard.csv"}
 
 
@@ -181,8 +182,6 @@ def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
 
     Shard files of one run are simply read together: their rows form one line each.
     """
-    from .evaluate import read_rows
-
     rows: list[dict[str, Any]] = []
     seen: set[Path] = set()
     for p in paths:
@@ -198,56 +197,31 @@ def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
 
 def _subset_statement(rows: list[dict[str, Any]]) -> str | None:
     """How a robot run chose its samples (row["robot"]["subset"]), as one line for the caption."""
-    sub = _robot(rows[0]).get("subset") if rows and rows[0].get("protocol") == "robot" else None
+    sub = robot_info(rows[0]).get("subset") if rows and rows[0].get("protocol") == "robot" else None
     if not isinstance(sub, dict):
         return None
     return f"subset {sub.get('name')}: {sub.get('rule')} ({sub.get('size')} of {sub.get('split_size')})"
-
-
-def _robot(r: dict[str, Any]) -> dict[str, Any]:
-    v = r.get("robot")
-    return v if isinstance(v, dict) else {}
-
-
-def _group_key(r: dict[str, Any]) -> tuple:
-    rb = _robot(r) if r.get("protocol") == "robot" else {}
-    rate = rb.get("control_rate_hz")
-    return tuple(r.get(k) for k in GROUP_KEY) + (rb.get("arm"), None if rate is None else float(rate))
-
-
-def _one(rows: list[dict[str, Any]], key: str, where: str) -> Any:
-    vals = {json.dumps(r.get(key), sort_keys=True) for r in rows}
-    if len(vals) > 1:
-        raise ValueError(f"{where}: rows disagree on {key} ({', '.join(sorted(vals))}); they are not comparable")
-    return rows[0].get(key)
-
-
-def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int = 0) -> list[GroupSummary]:
     """Group rows into lines and compute every value's mean and bootstrap 95% interval.
 
     Raises ValueError for a sample present twice in one line, or for rows of one line that
-    differ in any field of :data:`CONSISTENT` (versions, settings, hashes, seed). Warns
+    differ in any field of :data:`~callibench.eval.results.CONSISTENT_FIELDS` (versions,
+    settings, hashes, seed; the list ``check-results`` uses). Warns
     when a line covers fewer samples than its split holds.
     """
     from .metrics import METRICS
 
-    groups: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(_group_key(r), []).append(r)
     out = []
-    for key in sorted(groups, key=lambda k: tuple("" if x is None else str(x) for x in k)):
-        g = groups[key]
-        where = "/".join(str(k) for k in key if k is not None)
+    for key, g in group_lines(rows).items():
+        where = line_label(key)
         ids = [r["sample_id"] for r in g]
         if len(set(ids)) != len(ids):
             dup = next(s for s in ids if ids.count(s) > 1)
             raise ValueError(f"{where}: sample {dup!r} appears more than once; merge shards of one run only once")
-        for k in CONSISTENT:
-            _one(g, k, where)
+        for k in CONSISTENT_FIELDS:
+            shared_value(g, k, where)
         expected = max([int(r["split_n"]) for r in g if isinstance(r.get("split_n"), int)], default=len(g))
         if expected > len(g):
             warnings.warn(f"{where}: {len(g)} of {expected} samples have rows (a shard or part of the run is missing)",
@@ -262,10 +236,10 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
         )
         values: dict[str, list[float]] = {}
         for name in METRICS:
-            values[name] = [float(r["metrics"][name]) for r in g if _finite((r.get("metrics") or {}).get(name))]
+            values[name] = [float(r["metrics"][name]) for r in g if is_finite_number((r.get("metrics") or {}).get(name))]
         if gs.family == "robot":
             for f in ROBOT_FIELDS:
-                values[f"robot.{f}"] = [float(_robot(r)[f]) for r in g if _finite(_robot(r).get(f))]
+                values[f"robot.{f}"] = [float(robot_info(r)[f]) for r in g if is_finite_number(robot_info(r).get(f))]
         for name, vals in values.items():
             if vals:
                 m, lo, hi = bootstrap_ci(vals, n_boot=n_boot, seed=seed)
@@ -308,7 +282,7 @@ class Table:
     lines: list[tuple[str, bool, list[GroupSummary | None]]]
 
 
-_TITLES = {"iou": "mIoU", "cldice": "clDice", "psnr": "PSNR", "enc": "Enc", "xyz_cosine": "cosine", "rmse": "RMSE",
+METRIC_TITLES = {"iou": "mIoU", "cldice": "clDice", "psnr": "PSNR", "enc": "Enc", "xyz_cosine": "cosine", "rmse": "RMSE",
            "frechet": "Fréchet", "orientation_mae": "orient. MAE"}
 
 
@@ -316,7 +290,7 @@ def _metric_column(name: str) -> Column:
     from .metrics import METRICS
 
     s = METRICS[name]
-    return Column(name, _TITLES.get(name, name), s.unit, s.higher_is_better, 2 if s.unit else 4)
+    return Column(name, METRIC_TITLES.get(name, name), s.unit, s.higher_is_better, 2 if s.unit else 4)
 
 
 def _robot_column(f: str) -> Column:
@@ -339,7 +313,8 @@ def _synthetic_name(ds: str) -> str:
     return "synthetic demo set" if ds == "callibench-demo" else "synthetic set"
 
 
-def _data_label(ds: str, synthetic: bool) -> str:
+def data_label(ds: str, synthetic: bool) -> str:
+    """How a dataset is named in captions: synthetic data by its synthetic name (:func:`_synthetic_name`) and folder."""
     return f"{_synthetic_name(ds)} (synthetic; dataset {ds})" if synthetic else ds
 
 
@@ -362,8 +337,8 @@ def _per_split_tables(name: str, title: str, gs: Sequence[GroupSummary], cols_of
         syn = any(g.synthetic for g in lines)
         subsets = sorted({g.subset for g in lines if g.subset})
         note = "".join(f"; {x}" for x in subsets)
-        out.append(Table(name, f"{title}: {_data_label(ds, syn)}, split {sp}",
-                         f"{_data_label(ds, syn)}, split {sp}{note}", [("", cols)],
+        out.append(Table(name, f"{title}: {data_label(ds, syn)}, split {sp}",
+                         f"{data_label(ds, syn)}, split {sp}{note}", [("", cols)],
                          [(g.label, g.is_reference, [g]) for g in lines]))
     return out
 
@@ -622,105 +597,3 @@ def plot_bars(summary: Sequence[GroupSummary], metric: str, path: str | Path) ->
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, metadata={"Software": None} if str(path).endswith(".png") else None)
     plt.close(fig)
-
-
-# --------------------------------------------------------------------------- figures
-
-
-def _path_xy(pred: Any) -> list[np.ndarray]:
-    """Pen-down pieces (M, 2) mm of a prediction: a Centerline's strokes, a Trajectory's contact frames."""
-    from .trajectory import Centerline
-
-    if isinstance(pred, Centerline):
-        return [np.asarray(s, float) for s in pred.strokes]
-    down = pred.contact if pred.contact is not None else pred.pos[:, 2] < 0.0
-    down = np.asarray(down, bool)
-    pieces, start = [], None
-    for k, d in enumerate(np.append(down, False)):
-        if d and start is None:
-            start = k
-        elif not d and start is not None:
-            if k - start >= 2:
-                pieces.append(pred.pos[start:k, :2])
-            start = None
-    return pieces
-
-
-def plot_figures(rows: Sequence[dict[str, Any]], results_dir: str | Path, out_dir: str | Path, *,
-                 n_samples: int = 4) -> list[Path]:
-    """Fig. 5-style figures from saved predictions, one PNG per (dataset, split).
-
-    Columns: the input ink, then each /s line's render (grey) with its pen-down path coloured
-    by writing progress (viridis, 0 = first point, 1 = last, over the whole character).
-    Rows: the first ``n_samples`` sample ids (sorted) that every /s line of the split scored
-    without failure, on the default Canvas (80 mm cell). Predictions are read from ``row["prediction"]`` relative to
-    ``results_dir`` (the results files' folder). Returns the written paths
-    (``<dataset>__<split>.png``).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-
-    from .canvas import DEFAULT_CANVAS
-    from .evaluate import load_saved_prediction, safe_name
-
-    size = DEFAULT_CANVAS.size_mm  # predictions are in paper-frame mm of the default cell
-
-    results_dir, out_dir = Path(results_dir), Path(out_dir)
-    by: dict[tuple[str, str], dict[str, dict[str, dict[str, Any]]]] = {}
-    for r in rows:
-        if r.get("protocol") != "s" or r.get("failure") or not r.get("prediction"):
-            continue
-        label = GroupSummary(str(r["dataset"]), str(r["split"]), str(r["method"]), "s", r.get("calibration"),
-                             bool(r.get("is_reference")), bool(r.get("synthetic")), "", "", 0, 0).label
-        by.setdefault((str(r["dataset"]), str(r["split"])), {}).setdefault(label, {})[r["sample_id"]] = r
-    written = []
-    for (ds, sp), lines in sorted(by.items()):
-        labels = sorted(lines, key=lambda lb: (bool(next(iter(lines[lb].values())).get("is_reference")), lb))
-        common = sorted(set.intersection(*(set(v) for v in lines.values())))[:n_samples]
-        if not common:
-            continue
-        fig, axes = plt.subplots(len(common), 1 + len(labels), figsize=(2.0 * (1 + len(labels)), 2.0 * len(common)),
-                                 squeeze=False)
-        for i, sid in enumerate(common):
-            inp = None
-            for j, lb in enumerate(labels):
-                pred, rend, inp_j = load_saved_prediction(results_dir / lines[lb][sid]["prediction"])
-                inp = inp if inp is not None else inp_j
-                ax = axes[i, j + 1]
-                if rend is not None:
-                    ax.imshow(1.0 - rend, cmap="gray", vmin=0, vmax=1, extent=(0, size, 0, size))
-                pieces = _path_xy(pred)
-                total = sum(len(p) for p in pieces)
-                k0 = 0
-                for p in pieces:
-                    segs = np.stack([p[:-1], p[1:]], axis=1)
-                    prog = (k0 + np.arange(len(p) - 1)) / max(total - 1, 1)
-                    ax.add_collection(LineCollection(segs, array=prog, cmap="viridis", norm=plt.Normalize(0, 1),
-                                                     linewidths=1.2))
-                    k0 += len(p)
-                if i == 0:
-                    ax.set_title(lb, fontsize=8)
-            ax = axes[i, 0]
-            if inp is not None:
-                ax.imshow(1.0 - inp, cmap="gray", vmin=0, vmax=1, extent=(0, size, 0, size))
-            ax.set_ylabel(sid, fontsize=6)
-            if i == 0:
-                ax.set_title("input ink", fontsize=8)
-        for ax in axes.ravel():
-            ax.set_xlim(0, size)
-            ax.set_ylim(0, size)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            ax.set_aspect("equal")
-        fig.suptitle(f"{_data_label(ds, any(next(iter(v.values())).get('synthetic') for v in lines.values()))}, "
-                     f"split {sp}: /s renders, path coloured by writing progress", fontsize=8)
-        fig.tight_layout()
-        out_dir.mkdir(parents=True, exist_ok=True)
-        path = out_dir / f"{safe_name(ds)}__{safe_name(sp)}.png"
-        fig.savefig(path, dpi=110, metadata={"Software": None})
-        plt.close(fig)
-        written.append(path)
-    return written

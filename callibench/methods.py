@@ -15,35 +15,41 @@ A method never sees the reference. A *reference* (``uses_reference = True``, e.g
 built-in ``oracle``) is passed the sample as ``reference=`` and its result rows are
 marked as a reference, not a method.
 
-Methods are found by name: built-ins are listed here as ``"module:attr"`` strings and
-imported only when used; third-party packages add theirs through the entry-point group
-``callibench.methods`` (``[project.entry-points."callibench.methods"]`` in their
-pyproject, value ``"package.module:ClassOrFactory"``). See ``docs/adding-a-method.md``.
+Methods are found by name and imported only when used:
+
+* :data:`BUILTIN_METHODS`: the reference ``oracle``, inside callibench;
+* :data:`BASELINES`: one line per method of a family folder ``baselines/<family>/``
+  (installed as ``callibench.baselines.<family>``), ``name: "<family>:<Class>"`` for the class
+  in its ``method.py``. callibench itself never imports ``baselines`` except through here;
+* third-party packages, through the entry-point group ``callibench.methods``
+  (``[project.entry-points."callibench.methods"]`` in their pyproject, value
+  ``"package.module:ClassOrFactory"``).
+
+See ``docs/adding-a-method.md``.
 """
 
 from __future__ import annotations
 
-import difflib
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from .canvas import Canvas
+from .errors import suggest
 from .trajectory import Centerline, Trajectory
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .evaluate import EvalSample
-
 __all__ = [
+    "EvalSample",
     "Method",
     "MethodEntry",
     "OutputKind",
     "OUTPUT_KINDS",
     "ENTRY_POINT_GROUP",
     "BUILTIN_METHODS",
+    "BASELINES",
     "UnknownMethodError",
     "available_methods",
     "get_method",
@@ -57,8 +63,40 @@ ENTRY_POINT_GROUP = "callibench.methods"
 # Built-in methods, imported on first use only (keeps `callibench --help` fast).
 BUILTIN_METHODS: dict[str, str] = {
     "oracle": "callibench.methods_builtin.oracle:OracleMethod",
-    "skeleton": "callibench.methods_builtin.skeleton:SkeletonMethod",
 }
+# Methods in baselines/<family>/method.py: registry name -> "<family>:<Class>" (one line each).
+BASELINES: dict[str, str] = {
+    "skeleton": "skeleton:SkeletonMethod",
+}
+BASELINES_PACKAGE = "callibench.baselines"  # where baselines/ is installed (setup.py)
+
+
+def baseline_target(spec: str) -> str:
+    """``"<family>:<Class>"`` -> the import string ``"callibench.baselines.<family>.method:<Class>"``."""
+    family, sep, attr = spec.partition(":")
+    if not sep or not family or not attr:
+        raise ValueError(f"baseline entry {spec!r} must have the form '<family>:<Class>'")
+    return f"{BASELINES_PACKAGE}.{family}.method:{attr}"
+
+
+@dataclass
+class EvalSample:
+    """One sample a method is evaluated on (what a reference method is passed as ``reference=``).
+
+    Attributes:
+        sample_id: unique within the split.
+        image: float32 (H, W) coverage in [0, 1], 1 = ink: the method's input and the reference
+            ink; None when the log has no scan (recorded as a failure).
+        canvas: the Canvas of ``image``.
+        trajectory: the recorded Trajectory (mm, s, xyzw) or None.
+        meta: JSON-ready facts recorded with the row (character, script, polarity, ...).
+    """
+
+    sample_id: str
+    image: np.ndarray | None
+    canvas: Canvas
+    trajectory: Trajectory | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
 
 
 class Method:
@@ -101,7 +139,7 @@ class MethodEntry:
     Attributes:
         name: registry name.
         target: ``"module:attr"`` import string.
-        source: ``"builtin"`` or ``"entry-point:<distribution>"``.
+        source: ``"builtin"``, ``"baseline"`` or ``"entry-point:<distribution>"``.
     """
 
     name: str
@@ -118,12 +156,14 @@ def _entry_point_methods() -> dict[str, MethodEntry]:
 
 
 def available_methods() -> dict[str, MethodEntry]:
-    """Every registered method, by name: built-ins first, then entry points (sorted).
+    """Every registered method, by name: built-ins, then baselines, then entry points (sorted).
 
-    A built-in name wins over an entry point of the same name, so a third-party package
-    cannot silently replace ``oracle``.
+    A built-in or baseline name wins over an entry point of the same name, so a third-party
+    package cannot silently replace ``oracle`` or a baseline.
     """
     out = {n: MethodEntry(n, t, "builtin") for n, t in BUILTIN_METHODS.items()}
+    for n, spec in BASELINES.items():
+        out.setdefault(n, MethodEntry(n, baseline_target(spec), "baseline"))
     for n, e in sorted(_entry_point_methods().items()):
         out.setdefault(n, e)
     return out
@@ -158,10 +198,8 @@ def get_method(name: str) -> Any:
     """
     methods = available_methods()
     if name not in methods:
-        close = difflib.get_close_matches(name, list(methods), n=3, cutoff=0.5)
-        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
         raise UnknownMethodError(
-            f"unknown method {name!r}{hint} (registered: {', '.join(methods)}; "
+            f"unknown method {name!r}{suggest(name, methods)} (registered: {', '.join(methods)}; "
             f"third-party methods register through the entry-point group {ENTRY_POINT_GROUP!r})"
         )
     obj = _import_target(methods[name].target)

@@ -27,11 +27,18 @@ with a calibration record its name and :func:`calibration_hash`.
 
 Protocol settings are frozen dataclasses with a ``version``; every result row records
 ``to_dict()`` and ``settings_hash()`` so rows made under different settings never mix.
+
+The registry (:data:`PROTOCOL_REGISTRY`) names every protocol a row can carry: ``m``, ``s``,
+``robot`` (:class:`callibench.robot.replay_eval.RobotProtocol`: /s ink of what a simulated
+arm executed) and ``forward`` (:class:`callibench.eval.table1.ForwardProtocol`: Table I's
+forward models). Each entry declares its settings class (imported only when asked for),
+version and the output kinds it scores; :func:`get_protocol` looks a name up with
+"did you mean".
 """
 
 from __future__ import annotations
 
-import difflib
+import importlib
 import warnings
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -40,6 +47,7 @@ from typing import Any, Union
 import numpy as np
 
 from .canvas import DEFAULT_CANVAS, Canvas
+from .errors import suggest
 from .sim.calibration import WidthDepthMap
 from .trajectory import Centerline, Trajectory, arc_length
 from .hashing import json_hash
@@ -49,6 +57,9 @@ __all__ = [
     "ProtocolS",
     "Protocol",
     "PROTOCOLS",
+    "PROTOCOL_REGISTRY",
+    "ProtocolEntry",
+    "UnknownProtocolError",
     "CALIBRATIONS",
     "get_protocol",
     "brush_hash",
@@ -130,8 +141,7 @@ class ProtocolS:
         if not (self.rate_hz > 0 and self.max_step_mm > 0 and self.speed_mm_s > 0 and self.lift_mm > 0):
             raise ValueError("ProtocolS: rate_hz, max_step_mm, speed_mm_s and lift_mm must be > 0")
         if self.calibration not in CALIBRATIONS:
-            close = difflib.get_close_matches(self.calibration, CALIBRATIONS, n=2, cutoff=0.4)
-            hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+            hint = suggest(self.calibration, CALIBRATIONS, n=2, cutoff=0.4)
             raise ValueError(f"unknown calibration {self.calibration!r}{hint} (have: {', '.join(CALIBRATIONS)})")
         if self.brush is None:
             object.__setattr__(self, "brush", _default_brush())
@@ -155,24 +165,87 @@ class ProtocolS:
 
 
 Protocol = Union[ProtocolM, ProtocolS]
-PROTOCOLS: tuple[str, ...] = ("m", "s")
 
 
-def get_protocol(name: str, *, calibration: str | None = None, brush: Any = None) -> Protocol:
-    """The protocol called ``name`` ("m" or "s"; a leading "/" is accepted) with default settings.
+class UnknownProtocolError(ValueError):
+    """No protocol is registered under the requested name (the message names the closest)."""
 
-    ``calibration`` and ``brush`` apply to /s only. Raises ValueError with a suggestion for
-    an unknown name.
+
+@dataclass(frozen=True)
+class ProtocolEntry:
+    """One registered protocol.
+
+    Attributes:
+        name: registry name, recorded as ``row["protocol"]``.
+        target: ``"module:Class"`` of its frozen settings dataclass (imported on first use).
+        outputs: the method output kinds it scores.
+        summary: one line for ``--help`` and the docs.
+        run_by: the command that makes its rows.
+    """
+
+    name: str
+    target: str
+    outputs: tuple[str, ...]
+    summary: str
+    run_by: str
+
+    def settings_class(self) -> type:
+        """The settings dataclass (its fields are the protocol's settings, ``version`` its version)."""
+        mod, _, attr = self.target.partition(":")
+        return getattr(importlib.import_module(mod), attr)
+
+    @property
+    def version(self) -> str:
+        """The protocol's current version (the settings class's default ``version``)."""
+        from dataclasses import fields
+
+        cls = self.settings_class()
+        return str(next(f.default for f in fields(cls) if f.name == "version"))
+
+    def settings(self) -> tuple[str, ...]:
+        """Names of the settings a caller may set (the init fields of the settings class)."""
+        from dataclasses import fields
+
+        return tuple(f.name for f in fields(self.settings_class()) if f.init)
+
+
+PROTOCOL_REGISTRY: dict[str, ProtocolEntry] = {
+    "m": ProtocolEntry("m", "callibench.protocols:ProtocolM", ("centerline",),
+                       "draw the Centerline with its widths", "callibench evaluate"),
+    "s": ProtocolEntry("s", "callibench.protocols:ProtocolS", ("6dof", "centerline"),
+                       "render through the particle brush simulator", "callibench evaluate"),
+    "robot": ProtocolEntry("robot", "callibench.robot.replay_eval:RobotProtocol", ("6dof", "centerline"),
+                           "/s ink of what a simulated arm executed", "callibench robot evaluate"),
+    "forward": ProtocolEntry("forward", "callibench.eval.table1:ForwardProtocol", ("trajectory",),
+                             "Table I: a forward model driven by the recorded trajectory", "scripts/table1_forward_models.py"),
+}
+PROTOCOLS: tuple[str, ...] = tuple(PROTOCOL_REGISTRY)
+
+
+def get_protocol(name: str, *, calibration: str | None = None, brush: Any = None, **settings: Any) -> Any:
+    """The protocol registered as ``name`` (a leading "/" is accepted) with default settings.
+
+    ``calibration`` and ``brush`` apply to /s (and the robot's /s render); other keyword
+    settings go to the protocol's settings class. Raises :class:`UnknownProtocolError` with
+    the closest names for an unknown name, ValueError for a setting the protocol does not take.
     """
     key = name.lstrip("/")
+    entry = PROTOCOL_REGISTRY.get(key)
+    if entry is None:
+        raise UnknownProtocolError(f"unknown protocol {name!r}{suggest(key, PROTOCOL_REGISTRY, cutoff=0.0, n=2)} "
+                                   f"(have: {', '.join(PROTOCOL_REGISTRY)})")
     if key == "m":
         if calibration is not None:
             raise ValueError("--calibration applies to protocol /s only; /m draws widths directly")
-        return ProtocolM()
+        return ProtocolM(**settings)
     if key == "s":
-        return ProtocolS(calibration=calibration or "sim", brush=brush)
-    close = difflib.get_close_matches(key, PROTOCOLS, n=1, cutoff=0.0)
-    raise ValueError(f"unknown protocol {name!r}; did you mean {close[0]!r}? (have: m, s)")
+        return ProtocolS(calibration=calibration or "sim", brush=brush, **settings)
+    if key == "robot" and (calibration is not None or brush is not None):
+        settings["render"] = ProtocolS(calibration=calibration or "sim", brush=brush)
+    unknown = sorted(set(settings) - set(entry.settings()))
+    if unknown:
+        raise ValueError(f"protocol {key!r} has no setting(s) {unknown} (settings: {', '.join(entry.settings())})")
+    return entry.settings_class()(**settings)
 
 
 # --------------------------------------------------------------------------- /m
@@ -264,8 +337,7 @@ def load_calibration(name: str = "sim", brush: Any = None) -> WidthDepthMap:
     from .sim.calibration import width_map
 
     if name not in CALIBRATIONS:
-        close = difflib.get_close_matches(name, CALIBRATIONS, n=2, cutoff=0.4)
-        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        hint = suggest(name, CALIBRATIONS, n=2, cutoff=0.4)
         raise ValueError(f"unknown calibration {name!r}{hint} (have: {', '.join(CALIBRATIONS)})")
     brush = brush if brush is not None else _default_brush()
     key = brush_hash(brush)

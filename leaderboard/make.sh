@@ -12,7 +12,7 @@ set -euo pipefail
 CB=${CB:-callibench}
 PY=${PY:-python}
 if [[ "${1:-}" == "--rerun" ]]; then
-  DATA=$($PY -c "from callibench.evaluate import demo_data_root; print(demo_data_root())")
+  DATA=$($PY -c "from callibench.eval.splits import demo_data_root; print(demo_data_root())")
   # The runs made here are removed first, so the results hold one run per line.
   rm -rf leaderboard/results/*__callibench-demo__collected__*
   for s in regular running cursive clerical; do

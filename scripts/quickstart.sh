@@ -20,7 +20,7 @@ RUNS=${RUNS:-runs/quickstart}
 mkdir -p runs "$RUNS"
 [[ -f runs/.gitignore ]] || printf '# evaluation runs: never committed\n*\n' > runs/.gitignore
 $CB data prepare --quiet
-DATA=$($PY -c "from callibench.evaluate import default_data_root; print(default_data_root())")
+DATA=$($PY -c "from callibench.eval.splits import default_data_root; print(default_data_root())")
 echo "data: $DATA"
 for split in collected test; do
   $CB evaluate --method oracle   --split "$split" --protocol s --data "$DATA" --out "$RUNS" --quiet

@@ -39,9 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    from callibench.evaluate import default_data_root
+    from callibench.eval.splits import default_data_root
     from callibench.forward.stage1 import data_description
-    from callibench.forward.table1 import fidelity_summary, make_models, run_table1
+    from callibench.eval.fidelity import fidelity_summary
+    from callibench.eval.table1 import make_models, run_table1
     from callibench.leaderboard import summarize, to_markdown
     from callibench.metrics import METRICS
 

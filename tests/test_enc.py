@@ -50,9 +50,9 @@ def test_registered_with_version() -> None:
 
 
 def test_evaluation_records_the_encoder_version() -> None:
-    from callibench.evaluate import _encoder_version
+    from callibench.eval.results import encoder_version
 
-    assert _encoder_version() == ENC_VERSION
+    assert encoder_version() == ENC_VERSION
 
 
 def test_weights_file_is_at_most_10_mb() -> None:

@@ -17,18 +17,11 @@ from PIL import Image
 from callibench.canvas import Canvas
 from callibench.data.demo import write_demo_root
 from callibench.sim import SIM_VERSION
-from callibench.evaluate import (
-    PredictionDirMethod,
-    check_results,
-    result_filename,
-    synth_data_root,
-    evaluate,
-    image_to_coverage,
-    load_image_folder,
-    load_prediction,
-    load_split,
-    read_rows,
-)
+from callibench.eval.check import check_results
+from callibench.eval.predictions import PredictionDirMethod, load_prediction, load_saved_prediction
+from callibench.eval.results import read_rows, result_filename
+from callibench.eval.runner import evaluate
+from callibench.eval.splits import image_to_coverage, load_image_folder, load_split, synth_data_root
 from callibench.methods import Method, get_method
 from callibench.protocols import ProtocolM, ProtocolS
 from callibench.sim import BrushParams
@@ -89,14 +82,15 @@ def test_resume_after_a_truncated_last_line(root, tmp_path):
 
 
 SLOW_METHOD = """
+import os
 import time
-from callibench.methods_builtin.skeleton import SkeletonMethod
+from callibench.baselines.skeleton.method import SkeletonMethod
 
 class SlowSkeleton(SkeletonMethod):
     name = "slow-skeleton"
 
     def predict(self, image, canvas, *, sample_id):
-        time.sleep(0.3)
+        time.sleep(float(os.environ.get("SLOW_SKELETON_S", "0.3")))
         return super().predict(image, canvas, sample_id=sample_id)
 """
 
@@ -179,7 +173,9 @@ def test_failures_are_recorded_the_run_goes_on_and_the_leaderboard_counts_them(r
     from callibench.leaderboard import render_tables, summarize
 
     rows = evaluate(_Bad(), load_split("collected", root), ProtocolM(), tmp_path / "b.jsonl", progress=False)
-    assert len(rows) == 5 and all(r["failure"]["stage"] == "predict" for r in rows)
+    # A method that raises fails at "predict" (a NaN width already fails in Centerline()); a prediction
+    # it returns but check_prediction rejects, at "check".
+    assert [r["failure"]["stage"] for r in rows] == ["predict", "check", "check", "predict", "check"]
     reasons = [r["failure"]["error"] for r in rows]
     for want, got in zip(["boom", "empty centerline", "returned str", "non-finite", "returned Trajectory"], reasons):
         assert want in got, (want, got)
@@ -192,7 +188,7 @@ def test_failures_are_recorded_the_run_goes_on_and_the_leaderboard_counts_them(r
     assert (summ["bad"].n, summ["bad"].n_failed, summ["bad6"].n, summ["bad6"].n_expected) == (5, 5, 3, 5)
     md = render_tables(list(summ.values()), "md")
     assert "| bad/m | 5 (5) |" in md and "| bad6/s | 3 of 5 (3) |" in md  # counted, never dropped
-    assert check_results([tmp_path / "b.jsonl"])[0] == []  # failures are valid rows
+    assert check_results([tmp_path / "b.jsonl"], check_names=False)[0] == []  # failures are valid rows
 
 
 def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
@@ -208,7 +204,7 @@ def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
     enc = METRICS.get("enc")  # the row records the Enc encoder's version exactly when Enc is registered
     assert (r["encoder_version"] is None) == (enc is None)
     assert r["metrics"]["rmse"] is not None and r["metrics"]["orientation_mae"] is None
-    _, rend, inp = __import__("callibench.evaluate", fromlist=["x"]).load_saved_prediction(tmp_path / r["prediction"])
+    _, rend, inp = load_saved_prediction(tmp_path / r["prediction"])
     assert rend.shape == inp.shape == (256, 256) and np.abs(inp - src.load(r["sample_id"]).image).max() <= 0.5 / 255 + 1e-6
     proto = ProtocolS(calibration="callirewrite")
     assert result_filename("skeleton", "d", "collected", proto, "callirewrite", (1, 4)) == \
@@ -299,7 +295,8 @@ def test_unknown_split_and_cli(root, tmp_path, capsys):
 def test_a_second_run_on_the_same_results_file_is_refused_while_the_first_writes(root, tmp_path):
     # Two processes appending to one JSONL would duplicate rows; the second is refused with
     # a message naming the file and the parallel alternative, and the first finishes intact.
-    env = _slow_method_env(tmp_path)
+    # 3 s a sample: the second process must reach the lock while the first still writes, on a busy machine.
+    env = dict(_slow_method_env(tmp_path), SLOW_SKELETON_S="3")
     cmd = [sys.executable, "-m", "callibench.cli", "evaluate", "--method", "slow-skeleton", "--split", "collected",
            "--protocol", "m", "--data", str(root), "--out", str(tmp_path / "r"), "--quiet"]
     f = tmp_path / "r" / "slow-skeleton__callibench-demo__collected__m.jsonl"

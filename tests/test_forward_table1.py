@@ -1,4 +1,4 @@
-"""Table I forward models (callibench.forward.table1): centerline geometry, rows and layout."""
+"""Table I forward models (callibench.eval.table1): centerline geometry, rows and layout."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from callibench.canvas import Canvas
-from callibench.forward.table1 import (
+from callibench.eval.fidelity import fidelity_summary
+from callibench.eval.table1 import (
     ForwardModel,
     ForwardProtocol,
     depth_to_width,
-    fidelity_summary,
     run_table1,
     trajectory_centerline,
 )
@@ -58,7 +58,7 @@ def _disc_model(name: str, radius_mm: float) -> ForwardModel:
 
 def test_run_table1_writes_rows_that_make_table_i(tmp_path):
     from callibench.data.demo import write_demo_root
-    from callibench.evaluate import check_results
+    from callibench.eval.check import check_results
     from callibench.leaderboard import build_tables, summarize
 
     root = write_demo_root(tmp_path / "demo")

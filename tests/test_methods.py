@@ -12,7 +12,7 @@ import pytest
 
 from callibench.canvas import Canvas
 from callibench.methods import UnknownMethodError, available_methods, check_prediction, get_method
-from callibench.methods_builtin.skeleton import skeleton_centerline
+from callibench.baselines.skeleton.method import skeleton_centerline
 from callibench.protocols import render_centerline
 from callibench.trajectory import Centerline, Trajectory
 
@@ -22,8 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_builtins_listed_and_imported_lazily():
     code = ("import sys; import callibench.methods as m; names = list(m.available_methods());"
-            "assert 'callibench.methods_builtin.skeleton' not in sys.modules;"
-            "m.get_method('skeleton'); assert 'callibench.methods_builtin.skeleton' in sys.modules; print(names)")
+            "assert 'callibench.baselines.skeleton.method' not in sys.modules;"
+            "m.get_method('skeleton'); assert 'callibench.baselines.skeleton.method' in sys.modules; print(names)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
     assert "'oracle'" in out.stdout and "'skeleton'" in out.stdout
     assert available_methods()["oracle"].source == "builtin"

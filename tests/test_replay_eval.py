@@ -14,7 +14,9 @@ pytest.importorskip("cvxpy")
 from callibench.canvas import Canvas  # noqa: E402
 from callibench.data.dataset import INDEX_NAME, SPLITS_NAME, build_index  # noqa: E402
 from callibench.data.mcap_io import Sample, SampleMeta, write_sample  # noqa: E402
-from callibench.evaluate import load_prediction, load_split, read_rows  # noqa: E402
+from callibench.eval.predictions import load_prediction  # noqa: E402
+from callibench.eval.results import read_rows  # noqa: E402
+from callibench.eval.splits import load_split  # noqa: E402
 from callibench.methods import get_method  # noqa: E402
 from callibench.protocols import ProtocolS, render  # noqa: E402
 from callibench.robot.ik import IKParams  # noqa: E402

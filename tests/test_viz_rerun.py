@@ -94,7 +94,7 @@ def test_view_cli_sample_of_a_split_with_saved_prediction(tmp_path, capsys):
     from callibench.cli import main
     from callibench.data.dataset import INDEX_NAME, SPLITS_NAME, build_index
     from callibench.data.mcap_io import Sample, SampleMeta, write_sample
-    from callibench.evaluate import save_prediction
+    from callibench.eval.predictions import save_prediction
 
     root = tmp_path / "root"
     tr = traj()

@@ -10,7 +10,7 @@ import argparse
 
 
 def _prepare(args: argparse.Namespace) -> int:
-    from ..cli import CliError
+    from ..errors import CliError
     from .fontdata import FetchError, data_dir, prepare_packages
     from .fontdata.sets import DEFAULT_SCRIPTS, SetSource, build_script_set
 
@@ -44,7 +44,7 @@ def _prepare(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from ..cli import CliError
+    from ..errors import CliError
     from .fontdata.show import show_characters
 
     script = args.script

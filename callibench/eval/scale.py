@@ -427,7 +427,7 @@ def build_cards(rows: Iterable[dict[str, Any]], roots: dict[str, str | Path] | N
             samples, note = split_samples(ds, sp, h, roots or {})
         except (FileNotFoundError, ValueError) as e:
             problems.append(str(e))
-            log(f"scale card: skipped {ds}/{sp}: {e}")
+            log(f"scale card: skipped: {e}")
             continue
         log(f"scale card: {ds}/{sp}, {len(samples)} samples")
         cards.append(score_card(f"{ds}/{sp}", samples, n_boot=n_boot, seed=seed, note=note))

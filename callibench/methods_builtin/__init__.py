@@ -1,5 +1,3 @@
-"""Methods built into callibench: ``oracle`` (a reference) and ``skeleton`` (geometric).
-
-The paper's baselines (CalliMaster, CalliRewrite, G-HTR, the centerline Baseline) live
-under ``baselines/``; these two need nothing but the package itself.
+"""The method built into callibench itself: ``oracle``, the reference that returns the recorded
+trajectory. Every other method lives in ``baselines/<family>/`` (see :mod:`callibench.methods`).
 """

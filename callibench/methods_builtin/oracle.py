@@ -6,16 +6,11 @@ method can reach under /s), and its trajectory metrics are perfect by constructi
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from ..canvas import Canvas
-from ..methods import Method
+from ..methods import EvalSample, Method
 from ..trajectory import Trajectory
-
-if TYPE_CHECKING:  # pragma: no cover
-    from ..evaluate import EvalSample
 
 __all__ = ["OracleMethod"]
 
@@ -29,7 +24,7 @@ class OracleMethod(Method):
     uses_reference = True
 
     def predict(
-        self, image: np.ndarray, canvas: Canvas, *, sample_id: str, reference: "EvalSample | None" = None
+        self, image: np.ndarray, canvas: Canvas, *, sample_id: str, reference: EvalSample | None = None
     ) -> Trajectory:
         """The recorded Trajectory of ``reference`` (t s, pos mm, quat xyzw)."""
         if reference is None or reference.trajectory is None:

@@ -12,7 +12,6 @@ paper-layout tables (I-IV) leave them out (:func:`paper_metrics_of_kind`).
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Literal
@@ -127,9 +126,9 @@ def get_metric(name: str) -> MetricSpec:
         return METRICS[name]
     except (KeyError, TypeError):
         pass
-    close = difflib.get_close_matches(str(name), list(METRICS), n=3, cutoff=0.5)
-    hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
-    raise ValueError(f"unknown metric {name!r}{hint} (registered: {', '.join(METRICS)})")
+    from ..errors import suggest
+
+    raise ValueError(f"unknown metric {name!r}{suggest(name, METRICS)} (registered: {', '.join(METRICS)})")
 
 
 def metrics_of_kind(kind: Kind, *, extras: bool = True) -> list[MetricSpec]:

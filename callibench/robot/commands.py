@@ -139,7 +139,8 @@ def _frame_size(text: str) -> tuple[int, int]:
 
 
 def _cmd_replay_method(args: argparse.Namespace) -> int:
-    from ..evaluate import load_split, summarize_rows
+    from ..eval.runner import summarize_rows
+    from ..eval.splits import load_split
     from ..methods import get_method
     from .execute import ExecParams
     from .ik import IKParams
@@ -214,15 +215,12 @@ def _view_sample(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
 
         s = read_sample(p)
         return s.meta.sample_id, s.trajectory, s.image, s.meta.canvas
-    from ..evaluate import load_split
+    from ..errors import suggest
+    from ..eval.splits import load_split
 
     src = load_split(args.split, args.data)
     if args.log not in src.ids:
-        import difflib
-
-        close = difflib.get_close_matches(args.log, src.ids, n=3, cutoff=0.5)
-        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
-        raise CliError(f"sample {args.log!r} is not in split {src.split}{hint}")
+        raise CliError(f"sample {args.log!r} is not in split {src.split}{suggest(args.log, src.ids)}")
     s = src.load(args.log)
     return args.log, s.trajectory, s.image, s.canvas
 
@@ -264,7 +262,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.prediction is not None:
         import numpy as np
 
-        from ..evaluate import load_prediction, safe_name
+        from ..eval.predictions import load_prediction
+        from ..eval.results import safe_name
 
         pf = args.prediction / f"{safe_name(sid)}.npz" if args.prediction.is_dir() else args.prediction
         if not pf.exists():

@@ -1,8 +1,10 @@
 """Table IV: run a method, replay its output on the simulated arm, and score the ink the arm wrote.
 
-For every sample of a split (:func:`callibench.evaluate.load_split`):
+For every sample of a split (:func:`callibench.eval.splits.load_split`), by the evaluation
+runner's stages (:mod:`callibench.eval.runner`: load -> predict -> check -> convert -> replay
+-> render -> save -> score):
 
-1. the method predicts from the sample's ink image, exactly as :func:`callibench.evaluate.evaluate`
+1. the method predicts from the sample's ink image, exactly as :func:`callibench.eval.runner.evaluate`
    calls it (a reference such as ``oracle`` gets ``reference=sample``);
 2. a Centerline becomes the /s protocol's vertical-brush Trajectory
    (:func:`callibench.protocols.centerline_to_trajectory`, with the same width -> depth
@@ -16,7 +18,7 @@ For every sample of a split (:func:`callibench.evaluate.load_split`):
    against the recorded trajectory where the split has one (positions only for a
    Centerline method, whose brush orientation is the protocol's, as under /s).
 
-Rows have evaluate.py's schema (:data:`callibench.evaluate.ROW_SCHEMA`) with
+Rows have the one row schema (:mod:`callibench.eval.results`) with
 ``protocol = "robot"``, ``protocol_settings`` = the /s render settings plus the arm and
 its rates (:meth:`RobotProtocol.to_dict`), the timings ``predict_s``, ``convert_s``,
 ``replay_s``, ``render_s``, ``metrics_s`` (wall s) and one extra object ``row["robot"]``
@@ -40,7 +42,7 @@ Beside each row's saved executed trajectory (``prediction``, the :func:`save_pre
 format with its /s render) the full replay report is written as ``<sample id>.report.json``
 (IK step ranges of every failure kind, torque saturations, lowest link height, ...).
 
-Rows are appended with evaluate.py's writer (one fsynced line each); a rerun skips the
+Rows are appended by the runner (one fsynced line each, under the run lock); a rerun skips the
 sample ids already present for the same run key and robot settings, and refuses to mix
 rows of other robot settings into the same file.
 """
@@ -49,30 +51,17 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_write_text, run_lock
-from ..evaluate import (
-    RUN_KEY,
-    SplitSource,
-    StageFailure,
-    failed_result,
-    load_and_predict,
-    row_base,
-    safe_name,
-    score_prediction,
-    append_row,
-    read_rows,
-    refuse_other_settings,
-    result_filename,
-    save_prediction,
-)
-from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, render
+from ..atomic import atomic_write_text
+from ..eval.results import line_key, read_rows, result_filename, row_base, safe_name
+from ..eval.runner import EVAL_STAGES, RunContext, SampleWork, Stage, run_rows, stage_save
+from ..eval.splits import SplitSource
+from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, resample_for_simulation, simulate_ink
 from ..trajectory import Trajectory
 from .execute import ExecParams, ReplayResult, replay
 from .ik import IKParams
@@ -178,7 +167,7 @@ def subset_info(subset: str, source: SplitSource) -> tuple[list[str], dict[str, 
     """The sample ids of ``subset`` of ``source`` and the JSON statement recorded in rows.
 
     ``default`` (Table IV): the first :data:`DEFAULT_SUBSET_SIZE` sample ids of the split in
-    evaluation order (sorted ids, as :func:`callibench.evaluate.load_split` lists them);
+    evaluation order (sorted ids, as :func:`callibench.eval.splits.load_split` lists them);
     ``all``: every sample. Returns (ids, {"name", "rule", "size", "split_size"}), size =
     number of ids in the subset. Raises ValueError for another name.
     """
@@ -193,12 +182,10 @@ def subset_info(subset: str, source: SplitSource) -> tuple[list[str], dict[str, 
 
 
 def robot_result_filename(method: str, dataset: str, split: str, protocol: RobotProtocol, calibration: str | None) -> str:
-    """``<method>__<dataset>__<split>__robot[__<calibration>][__<arm>].jsonl``: evaluate.py's
-    pattern, with the arm appended unless it is the built-in one."""
-    name = result_filename(method, dataset, split, protocol, calibration)  # type: ignore[arg-type]
-    if protocol.robot != "builtin":
-        name = name[: -len(".jsonl")] + "__" + safe_name(protocol.robot) + ".jsonl"
-    return name
+    """``<method>__<dataset>__<split>__robot[__<calibration>][__<arm>].jsonl``: the results
+    file name (:func:`callibench.eval.results.result_filename`), with the arm unless it is the built-in one."""
+    return result_filename(method, dataset, split, protocol, calibration,
+                           arm=None if protocol.robot == "builtin" else protocol.robot)
 
 
 def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotProtocol, subset: dict[str, Any]) -> dict[str, Any]:
@@ -231,10 +218,6 @@ def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotPro
     return out
 
 
-def _key(row: dict[str, Any]) -> tuple:
-    return tuple(row.get(k) for k in RUN_KEY)
-
-
 def replay_evaluate(
     method: Any,
     source: SplitSource,
@@ -252,7 +235,7 @@ def replay_evaluate(
 
     Args:
         method: a registered method instance (:func:`callibench.methods.get_method`).
-        source: the split (:func:`callibench.evaluate.load_split`).
+        source: the split (:func:`callibench.eval.splits.load_split`).
         out: JSONL results file (created with its folder).
         protocol: robot settings (default :class:`RobotProtocol()`: built-in UR5e, 100 Hz
             control, 1 kHz physics, default /s).
@@ -271,98 +254,91 @@ def replay_evaluate(
         ValueError: an unknown subset, or ``out`` already holds rows of this run key made
             with other robot settings (write them to another file).
     """
-    from tqdm import tqdm
-
     protocol = protocol if protocol is not None else RobotProtocol()
     subset_ids, subset_row = subset_info(subset, source)
     ids = subset_ids[:limit] if limit is not None else subset_ids
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     pred_dir = Path(predictions_dir) if predictions_dir is not None else out.with_suffix(".predictions")
-    uses_ref = bool(getattr(method, "uses_reference", False))
     calibration_name = protocol.calibration if method.output == "centerline" else None
     calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
     # split_n / split_ids_hash describe the subset: a robot run never covers more, so its coverage check sees it complete.
     base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
                     seed=seed, limit=limit, covered_ids=subset_ids)
-    key = _key(base)
-    with run_lock(pred_dir, out):
-        existing = [r for r in read_rows(out, repair=True) if _key(r) == key]
-        other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
-        if other:
-            raise ValueError(
-                f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
-                f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
-            )
-        refuse_other_settings(out, existing, base)
-        done = {r["sample_id"] for r in existing}
-        todo = [s for s in ids if s not in done]
-        if todo:
-            if hasattr(method, "setup"):
-                method.setup(device)
-            scene = protocol.build_scene()
-            for sid in tqdm(todo, desc=f"{method.name} /robot {source.split}", disable=not progress, unit="sample"):
-                row = dict(base, sample_id=sid)
-                row.update(_replay_one(method, source, sid, protocol, scene, calibration, uses_ref, seed,
-                                       pred_dir, out.parent, subset_row))
-                append_row(out, row)
-    return [r for r in read_rows(out) if _key(r) == key]
+    existing = [r for r in read_rows(out) if _run_key(r) == _run_key(base)]
+    other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
+    if other:
+        raise ValueError(
+            f"{out} already holds {method.name} robot rows of {source.split} made with other robot settings "
+            f"(protocol_hash {', '.join(map(str, other))}, now {base['protocol_hash']}); write to another --out"
+        )
+    ctx = RunContext(method, source, protocol, protocol.render, calibration, seed, pred_dir, out.parent, base,
+                     ROBOT_STAGES, timing_keys=("predict_s", "convert_s", "replay_s", "render_s", "metrics_s"),
+                     save_input=False, state={"subset": subset_row, "finish": _robot_row_fields, "key": _run_key})
+
+    def start() -> None:
+        if hasattr(method, "setup"):
+            method.setup(device)
+        ctx.state["scene"] = protocol.build_scene()
+
+    return run_rows(ctx, out, ids, on_start=start, progress=progress, desc=f"{method.name} /robot {source.split}")
 
 
-def _replay_one(method: Any, source: SplitSource, sid: str, protocol: RobotProtocol, scene: Scene,
-                calibration: Any, uses_ref: bool, seed: int, pred_dir: Path, base_dir: Path,
-                subset: dict[str, Any]) -> dict[str, Any]:
-    """One sample: predict, convert, replay, render the executed trajectory, save, score."""
-    timings: dict[str, float | None] = {"predict_s": None, "convert_s": None, "replay_s": None,
-                                        "render_s": None, "metrics_s": None}
-    sample_meta: dict[str, Any] = {}
+def _run_key(row: dict[str, Any]) -> tuple:
+    """The rows of one robot run in its file: the line key without the arm and rate, which the
+    shared ``row_base`` does not hold (other robot settings in the file are refused)."""
+    return line_key(row)[:5]
 
-    def failed(stage: str, e: BaseException, report: dict[str, Any] | None = None) -> dict[str, Any]:
-        res = failed_result(timings, stage, e, sample_meta)
-        res["robot"] = robot_fields(report, scene, protocol, subset)
-        return res
 
-    try:
-        sample, pred = load_and_predict(method, source, sid, uses_ref, timings)
-    except StageFailure as f:
-        sample_meta.update(f.sample_meta)
-        return failed(f.stage, f.error)
-    sample_meta.update(sample.meta)
-    try:
-        t0 = time.perf_counter()
-        target = pred if isinstance(pred, Trajectory) else centerline_to_trajectory(pred, protocol.render, calibration)
-        timings["convert_s"] = time.perf_counter() - t0
-    except Exception as e:
-        return failed("convert", e)
-    try:
-        t0 = time.perf_counter()
-        res: ReplayResult = replay(target, scene, ik_params=protocol.ik, exec_params=protocol.exec)
-        timings["replay_s"] = time.perf_counter() - t0
-    except Exception as e:  # non-finite input, a MuJoCo state gone non-finite
-        return failed("replay", e)
-    executed, report = res.executed, res.report
-    report["sample_id"] = sid
-    failure = rendered = prediction_file = None
-    try:
-        t0 = time.perf_counter()
-        rendered = render(executed, protocol.render, sample.canvas, seed=seed)
-        timings["render_s"] = time.perf_counter() - t0
-    except Exception as e:
-        failure = {"stage": "render", "error": f"{type(e).__name__}: {e}"}
-    try:
-        pred_dir.mkdir(parents=True, exist_ok=True)
-        pf = pred_dir / f"{safe_name(sid)}.npz"
-        save_prediction(pf, executed, rendered)
-        atomic_write_text(pred_dir / f"{safe_name(sid)}.report.json", json.dumps(report, indent=1, sort_keys=True) + "\n")
-        prediction_file = os.path.relpath(pf, base_dir)
-    except Exception as e:  # an executed trajectory that cannot be saved is still scored
-        failure = failure or {"stage": "save", "error": f"{type(e).__name__}: {e}"}
-    t0 = time.perf_counter()
-    metrics, metric_errors = score_prediction(sample, executed, rendered, method.output, protocol.render, executed)
-    timings["metrics_s"] = time.perf_counter() - t0
-    return {"metrics": metrics, "metric_errors": metric_errors, "timings": timings, "failure": failure,
-            "prediction": prediction_file, "sample_meta": sample_meta,
-            "robot": robot_fields(report, scene, protocol, subset)}
+def _stage_convert(w: SampleWork, ctx: RunContext) -> None:
+    """The arm's target: a 6-DoF prediction as is, a Centerline through /s's conversion (once)."""
+    pred = w.prediction
+    w.trajectory = pred if isinstance(pred, Trajectory) else centerline_to_trajectory(pred, ctx.render_protocol,
+                                                                                     ctx.calibration)
+
+
+def _stage_replay(w: SampleWork, ctx: RunContext) -> None:
+    """Replay the target on the arm; the executed trajectory replaces it for render and scoring."""
+    assert w.trajectory is not None
+    p: RobotProtocol = ctx.protocol
+    res: ReplayResult = replay(w.trajectory, ctx.state["scene"], ik_params=p.ik, exec_params=p.exec)
+    res.report["sample_id"] = w.sample_id
+    w.extra["_report"] = res.report
+    w.trajectory = res.executed
+    w.prediction = res.executed  # what is saved: the executed trajectory
+
+
+def _stage_render_executed(w: SampleWork, ctx: RunContext) -> None:
+    """The executed trajectory under /s (resampled, simulated)."""
+    assert w.trajectory is not None and w.sample is not None
+    p = ctx.render_protocol
+    w.rendered = simulate_ink(resample_for_simulation(w.trajectory, p.rate_hz, p.max_step_mm), p.brush,
+                              w.sample.canvas, ctx.seed)
+
+
+def _stage_save_with_report(w: SampleWork, ctx: RunContext) -> None:
+    """The executed trajectory with its render, and the full replay report beside it."""
+    stage_save(w, ctx)
+    atomic_write_text(ctx.pred_dir / f"{safe_name(w.sample_id)}.report.json",
+                      json.dumps(w.extra["_report"], indent=1, sort_keys=True) + "\n")
+
+
+def _robot_row_fields(w: SampleWork, ctx: RunContext) -> None:
+    """``row["robot"]`` of every row, failed ones included (numbers null without a replay)."""
+    report = w.extra.pop("_report", None)
+    w.extra["robot"] = robot_fields(report, ctx.state["scene"], ctx.protocol, ctx.state["subset"])
+
+
+_EVAL = {st.name: st for st in EVAL_STAGES}
+ROBOT_STAGES: tuple[Stage, ...] = (
+    _EVAL["load"],
+    _EVAL["predict"],
+    _EVAL["check"],
+    Stage("convert", _stage_convert, timing="convert_s"),
+    Stage("replay", _stage_replay, timing="replay_s"),
+    Stage("render", _stage_render_executed, fatal=False, timing="render_s"),
+    Stage("save", _stage_save_with_report, fatal=False),
+    _EVAL["score"],
+)
 
 
 def summarize_robot_rows(rows: Sequence[dict[str, Any]]) -> str:

@@ -299,7 +299,7 @@ def record_trajectory(
         image: optional (H, W) ink coverage in [0, 1] (1 = ink), logged as ``ink``.
         arm_t, arm_points_mm: optional (K,) times in s and (K, J, 3) arm skeleton points in mm
             (e.g. :meth:`callibench.robot.scene.Scene.skeleton_mm`), one polyline per time.
-        prediction: optionally a saved prediction (:func:`callibench.evaluate.load_prediction`)
+        prediction: optionally a saved prediction (:func:`callibench.eval.predictions.load_prediction`)
             drawn beside the reference in green.
         prediction_image: optional (H, W) coverage of the prediction's render, logged as ``prediction_ink``.
         footprints: optional simulator footprints per frame (:class:`Footprints`).

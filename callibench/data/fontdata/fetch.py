@@ -31,6 +31,7 @@ from pathlib import Path, PurePosixPath
 from typing import Iterable
 
 from ...hashing import file_sha256
+from ...config import data_dir  # re-exported: the data directory is defined in callibench.config
 
 __all__ = [
     "PackagePin",
@@ -134,21 +135,6 @@ LIU_JIAN_MAO_CAO = PackagePin(
 
 # Every package `callibench data prepare` fetches, in order.
 PINS: tuple[PackagePin, ...] = (HANZI_WRITER_DATA, MA_SHAN_ZHENG, LONG_CANG, ZHI_MANG_XING, LIU_JIAN_MAO_CAO)
-
-
-def data_dir(path: str | os.PathLike[str] | None = None) -> Path:
-    """The callibench data directory: ``path`` if given, else ``$CALLIBENCH_DATA``, else the
-    user's cache directory (``$XDG_CACHE_HOME/callibench``, default ``~/.cache/callibench``;
-    ``%LOCALAPPDATA%\\callibench`` on Windows). Not created here."""
-    if path is not None:
-        return Path(path).expanduser()
-    env = os.environ.get("CALLIBENCH_DATA")
-    if env:
-        return Path(env).expanduser()
-    if os.name == "nt" and os.environ.get("LOCALAPPDATA"):
-        return Path(os.environ["LOCALAPPDATA"]) / "callibench"
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "callibench"
 
 
 def sha512_integrity(path: Path) -> str:

@@ -286,12 +286,6 @@ def looks_like_box(image: np.ndarray, threshold: float = 0.5) -> bool:
     return float((filled & (crop == 0)).mean()) > 0.3
 
 
-def _iou(a: np.ndarray, b: np.ndarray, threshold: float = 0.5) -> float:
-    ia, ib = a >= threshold, b >= threshold
-    union = np.logical_or(ia, ib).sum()
-    return float(np.logical_and(ia, ib).sum() / union) if union else 1.0
-
-
 def check_glyph(image: np.ndarray | None, notdef_image: np.ndarray | None = None, *, in_cmap: bool = True) -> GlyphStatus:
     """Decide whether a rendered glyph may enter a test set.
 
@@ -308,7 +302,9 @@ def check_glyph(image: np.ndarray | None, notdef_image: np.ndarray | None = None
     if is_blank(image):
         return GlyphStatus("blank", f"ink {float(np.sum(image)):.1f} px < {BLANK_MAX_INK}")
     if notdef_image is not None and not is_blank(notdef_image):
-        iou = _iou(image, notdef_image)
+        from ...metrics.image import iou as mask_iou  # the one IoU (threshold 0.5)
+
+        iou = mask_iou(image, notdef_image)
         if iou >= 0.9:
             return GlyphStatus("tofu", f"matches the font's .notdef (IoU {iou:.2f})")
     if looks_like_box(image):

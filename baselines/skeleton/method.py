@@ -17,18 +17,22 @@ Output: a :class:`Centerline` in paper-frame mm.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 from scipy import ndimage
 from skimage.morphology import skeletonize
 
-from ..canvas import Canvas
-from ..methods import Method
-from ..trajectory import Centerline
+from callibench.canvas import Canvas
+from callibench.methods import Method
+from callibench.trajectory import Centerline
 
 __all__ = ["SkeletonMethod", "skeleton_centerline", "trace_skeleton"]
 
-THRESHOLD = 0.5  # coverage at which a pixel counts as ink (same as the image metrics)
-ROW_BAND = 0.08  # height of one writing row for the stroke order, fraction of the cell
+CONFIG = json.loads((Path(__file__).with_name("config.json")).read_text(encoding="utf-8"))
+THRESHOLD = float(CONFIG["threshold"])  # coverage at which a pixel counts as ink (same as the image metrics)
+ROW_BAND = float(CONFIG["row_band"])  # height of one writing row for the stroke order, fraction of the cell
 _OFFSETS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 Pixel = tuple[int, int]
@@ -134,8 +138,8 @@ def skeleton_centerline(image: np.ndarray, canvas: Canvas, threshold: float = TH
 class SkeletonMethod(Method):
     """Skeleton + distance-transform widths + junction splitting + top-left writing order."""
 
-    name = "skeleton"
-    version = "1"
+    name = CONFIG["name"]
+    version = CONFIG["version"]
     output = "centerline"
     uses_reference = False
 

@@ -17,17 +17,17 @@ Particle and surrogate see the same input: the trajectory resampled uniformly in
 surrogate's rate (120 Hz for the committed checkpoint; CalliTraj-synth is recorded at
 120 Hz, so this keeps its frames). Each model's ink is scored against the scan by every
 image metric of :data:`callibench.metrics.METRICS` (mIoU, clDice, PSNR, and Enc where it is
-registered) through :func:`callibench.evaluate.score_prediction`; rows have the schema of
-:func:`callibench.evaluate.row_base`, protocol ``"forward"`` and method = the model's name,
-which is what :func:`callibench.leaderboard.build_tables` lays out as Table I. The
-surrogate's ink is also compared with the particle simulator's (its teacher) on the same
-trajectory: :func:`fidelity_summary` gives the mean IoU / clDice of surrogate vs particle
-and the drops mean(particle vs scan) - mean(surrogate vs scan).
+registered) by the evaluation runner (:mod:`callibench.eval.runner`: stages load -> render
+-> score -> save, with the run lock and the stale-settings refusal of every run); rows have
+the schema of :func:`callibench.eval.results.row_base`, protocol ``"forward"`` and method =
+the model's name, which is what :func:`callibench.leaderboard.build_tables` lays out as
+Table I. The surrogate's ink is also compared with the particle simulator's (its teacher) on
+the same trajectory: :func:`callibench.eval.fidelity.fidelity_summary` gives the mean IoU /
+clDice of surrogate vs particle and the drops mean(particle vs scan) - mean(surrogate vs scan).
 """
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,8 +46,8 @@ __all__ = [
     "depth_to_width",
     "trajectory_centerline",
     "make_models",
+    "TABLE1_STAGES",
     "run_table1",
-    "fidelity_summary",
 ]
 
 FORWARD_MODELS: tuple[str, ...] = ("centerline", "particle", "surrogate")
@@ -56,7 +56,7 @@ TABLE1_VERSION = "1"
 
 @dataclass(frozen=True)
 class ForwardProtocol:
-    """The ``forward`` protocol of one model's rows (what :func:`callibench.evaluate.row_base` reads).
+    """The ``forward`` protocol of one model's rows (what :func:`callibench.eval.results.row_base` reads).
 
     Attributes:
         model: forward model name (one of :data:`FORWARD_MODELS`).
@@ -168,12 +168,12 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
     Returns:
         The models, each with its protocol settings and version.
     """
+    from ..forward.fidelity import surrogate_ink
+    from ..forward.stage1 import simulator_version
+    from ..forward.surrogate import load_checkpoint
     from ..protocols import ProtocolS, brush_hash, calibration_hash, render, render_centerline
     from ..sim import BrushParams
     from ..sim.calibration import width_map
-    from .fidelity import surrogate_ink
-    from .stage1 import simulator_version
-    from .surrogate import load_checkpoint
 
     unknown = [n for n in names if n not in FORWARD_MODELS]
     if unknown:
@@ -225,6 +225,34 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
     return models
 
 
+def _stage_load_recorded(w: Any, ctx: Any) -> None:
+    """Table I needs the recorded trajectory (the models' input) and the scan (the reference)."""
+    if w.sample is None:
+        w.sample = ctx.source.load(w.sample_id)
+    if w.sample.trajectory is None or w.sample.image is None:
+        raise ValueError(f"the sample has no recorded {'trajectory' if w.sample.trajectory is None else 'scan'}")
+    w.prediction = w.sample.trajectory  # saved with the ink: what drove the model
+
+
+def _stage_forward_render(w: Any, ctx: Any) -> None:
+    """The forward model's ink of the recorded trajectory."""
+    w.rendered = np.asarray(ctx.method.render(w.sample.trajectory, w.sample.canvas), np.float32)
+
+
+def _stages() -> tuple[Any, ...]:
+    from .runner import Stage, stage_save, stage_score
+
+    return (
+        Stage("load", _stage_load_recorded),
+        Stage("render", _stage_forward_render, timing="render_s"),
+        Stage("score", stage_score, fatal=False, timing="metrics_s"),
+        Stage("save", stage_save, fatal=False),
+    )
+
+
+TABLE1_STAGES = "load -> render -> score -> save"  # the pipeline of every Table I row (see _stages)
+
+
 def run_table1(
     root: str | Path,
     models: Sequence[ForwardModel],
@@ -237,117 +265,57 @@ def run_table1(
 ) -> dict[str, Any]:
     """Drive every model with the split's recorded trajectories; append rows to ``out_dir``.
 
-    Rows go to ``out_dir/<model>__<dataset>__<split>__forward.jsonl`` (appended one complete
-    line at a time by :func:`callibench.evaluate.append_row`; a rerun skips samples that
-    already have a row of the same run), each model's ink to the ``.predictions`` folder
-    beside it (:func:`callibench.evaluate.save_prediction`: the driving trajectory, the ink as
-    ``render`` and the scan as ``input``, 8-bit). A sample without a trajectory or a scan is
-    a failed row (no values, counted).
+    Rows go to ``out_dir/<model>__<dataset>__<split>__forward.jsonl`` (one fsynced line at a
+    time, under each file's run lock; rows of other settings in a file are refused; a rerun
+    skips samples that already have a row of the same run), each model's ink to the
+    ``.predictions`` folder beside it (the driving trajectory, the ink as ``render`` and the
+    scan as ``input``, 8-bit). Every sample is loaded once for all models. A sample without
+    a trajectory or a scan is a failed row (no values, counted).
 
-    Returns {"rows": {model: [rows of this run key]}, "pairs": per-sample IoU and clDice of the
+    Returns {"rows": {model: [rows of this run]}, "pairs": per-sample IoU and clDice of the
     surrogate's saved ink against the particle simulator's (samples where both have one),
     "dataset", "split", "n": samples, "files": {model: path}}.
     """
-    from ..evaluate import (
-        append_row,
-        failed_result,
-        load_saved_prediction,
-        load_split,
-        read_rows,
-        result_filename,
-        row_base,
-        safe_name,
-        save_prediction,
-        score_prediction,
-    )
-    from ..metrics.image import cldice, iou
+    from contextlib import ExitStack
+
+    from ..atomic import run_lock
+    from .fidelity import surrogate_particle_pairs
+    from .results import append_row, line_key, read_rows, refuse_other_settings, result_filename, row_base
+    from .runner import RunContext, run_sample
+    from .splits import load_split
 
     source = load_split(split, data=root)
     ids = source.ids[:limit] if limit is not None else list(source.ids)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    files, bases, done = {}, {}, {}
-    for m in models:
-        base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit)
-        f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None)
-        key = tuple(base.get(k) for k in ("method", "dataset", "split", "protocol", "calibration"))
-        old = read_rows(f, repair=True)
-        files[m.name], bases[m.name] = f, base
-        done[m.name] = {r["sample_id"] for r in old if tuple(r.get(k) for k in ("method", "dataset", "split", "protocol",
-                                                                                  "calibration")) == key}
-    pairs: list[dict[str, Any]] = []
-    t_start = time.perf_counter()
-    for k, sid in enumerate(ids):
-        todo = [m for m in models if sid not in done[m.name]]
-        if not todo:
-            continue
-        sample = source.load(sid)
-        inks: dict[str, np.ndarray] = {}
-        for m in todo:
-            timings: dict[str, Any] = {"predict_s": None, "render_s": None, "metrics_s": None}
-            if sample.trajectory is None or sample.image is None:
-                what = "trajectory" if sample.trajectory is None else "scan"
-                res = failed_result(timings, "load", ValueError(f"the sample has no recorded {what}"), sample.meta)
-            else:
-                try:
-                    t0 = time.perf_counter()
-                    ink = np.asarray(m.render(sample.trajectory, sample.canvas), np.float32)
-                    timings["render_s"] = time.perf_counter() - t0
-                    inks[m.name] = ink
-                    t0 = time.perf_counter()
-                    metrics, errors = score_prediction(sample, None, ink, m.output, m.protocol, None)
-                    timings["metrics_s"] = time.perf_counter() - t0
-                    pf = files[m.name].with_suffix(".predictions") / f"{safe_name(sid)}.npz"
-                    pf.parent.mkdir(parents=True, exist_ok=True)
-                    save_prediction(pf, sample.trajectory, ink, sample.image)
-                    res = {"metrics": metrics, "metric_errors": errors, "timings": timings, "failure": None,
-                           "prediction": os.path.relpath(pf, out_dir), "sample_meta": sample.meta}
-                except Exception as e:  # a model failing on one sample is a failed row, never a lost one
-                    res = failed_result(timings, "render", e, sample.meta)
-            append_row(files[m.name], dict(bases[m.name], sample_id=sid, **res))
-        log(f"[{k + 1}/{len(ids)}] {sid} ({time.perf_counter() - t_start:.0f} s)")
-    rows = {}
-    for m in models:
-        key = tuple(bases[m.name].get(k) for k in ("method", "dataset", "split", "protocol", "calibration"))
-        rows[m.name] = [r for r in read_rows(files[m.name])
-                        if tuple(r.get(k) for k in ("method", "dataset", "split", "protocol", "calibration")) == key]
-    if "surrogate" in rows and "particle" in rows:
-        # Surrogate vs its teacher on the same trajectory, from the saved inks of both runs.
-        saved = {name: {r["sample_id"]: r["prediction"] for r in rows[name] if r.get("prediction") and not r.get("failure")}
-                 for name in ("surrogate", "particle")}
-        for sid in ids:
-            if sid in saved["surrogate"] and sid in saved["particle"]:
-                a = load_saved_prediction(out_dir / saved["surrogate"][sid])[1]
-                b = load_saved_prediction(out_dir / saved["particle"][sid])[1]
-                if a is not None and b is not None:
-                    pairs.append({"sample_id": sid, "iou": iou(a, b), "cldice": cldice(a, b)})
+    stages = _stages()
+    files: dict[str, Path] = {}
+    ctxs: dict[str, RunContext] = {}
+    done: dict[str, set[str]] = {}
+    with ExitStack() as locks:
+        for m in models:
+            base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit)
+            f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None)
+            locks.enter_context(run_lock(f.with_suffix(".predictions"), f))
+            old = read_rows(f, repair=True)
+            refuse_other_settings(f, old, base)
+            files[m.name] = f
+            ctxs[m.name] = RunContext(m, source, m.protocol, m.protocol, None, seed, f.with_suffix(".predictions"),
+                                      out_dir, base, stages)
+            done[m.name] = {r["sample_id"] for r in old if line_key(r) == line_key(base)}
+        t_start = time.perf_counter()
+        for k, sid in enumerate(ids):
+            todo = [m for m in models if sid not in done[m.name]]
+            if not todo:
+                continue
+            try:
+                sample = source.load(sid)
+            except Exception:  # the load stage of each row records it
+                sample = None
+            for m in todo:
+                append_row(files[m.name], run_sample(ctxs[m.name], sid, sample))
+            log(f"[{k + 1}/{len(ids)}] {sid} ({time.perf_counter() - t_start:.0f} s)")
+    rows = {m.name: [r for r in read_rows(files[m.name]) if line_key(r) == line_key(ctxs[m.name].base)] for m in models}
+    pairs = surrogate_particle_pairs(rows, out_dir, ids)
     return {"rows": rows, "pairs": pairs, "dataset": source.dataset, "split": source.split, "n": len(ids),
             "files": {k: str(v) for k, v in files.items()}}
-
-
-def fidelity_summary(result: dict[str, Any]) -> dict[str, Any]:
-    """Means per model and the surrogate's drops from :func:`run_table1`'s result.
-
-    Returns {"mean": {model: {metric: mean over samples with a value}}, "miou_drop",
-    "cldice_drop" (particle minus surrogate, both against the scans; None without both
-    models), "sur_vs_particle": {"iou", "cldice", "n"} (means over the pairs rendered in
-    this run; None when none)}.
-    """
-    mean: dict[str, dict[str, float]] = {}
-    for name, rows in result["rows"].items():
-        vals: dict[str, list[float]] = {}
-        for r in rows:
-            for k, v in (r.get("metrics") or {}).items():
-                if v is not None:
-                    vals.setdefault(k, []).append(float(v))
-        mean[name] = {k: float(np.mean(v)) for k, v in vals.items()}
-        mean[name]["n"] = float(len(rows))
-    out: dict[str, Any] = {"mean": mean, "miou_drop": None, "cldice_drop": None, "sur_vs_particle": None}
-    if "particle" in mean and "surrogate" in mean and "iou" in mean["particle"] and "iou" in mean["surrogate"]:
-        out["miou_drop"] = mean["particle"]["iou"] - mean["surrogate"]["iou"]
-        out["cldice_drop"] = mean["particle"]["cldice"] - mean["surrogate"]["cldice"]
-    if result["pairs"]:
-        out["sur_vs_particle"] = {"iou": float(np.mean([p["iou"] for p in result["pairs"]])),
-                                  "cldice": float(np.mean([p["cldice"] for p in result["pairs"]])),
-                                  "n": len(result["pairs"])}
-    return out

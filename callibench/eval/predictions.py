@@ -1,0 +1,155 @@
+"""The documented ``.npz`` prediction format, its content hash, and :class:`PredictionDirMethod`.
+
+A prediction file holds (:func:`save_prediction`): ``kind`` = "6dof" with ``t`` (T,) s,
+``pos`` (T, 3) mm, ``quat`` (T, 4) xyzw and optionally ``contact`` (T,) bool; or ``kind`` =
+"centerline" with ``points`` (sum N_i, 2) mm, ``widths`` (sum N_i,) mm and ``offsets``
+(K + 1,) int (stroke k is rows offsets[k]:offsets[k + 1]); optionally ``render`` (uint8 (H, W)
+coverage x 255 under the row's protocol) and ``input`` (the method's input ink, same
+encoding). The same format is the input of ``callibench evaluate --predictions DIR``.
+
+Every row records :func:`prediction_sha256` of its file: a hash of the arrays (names,
+dtypes, shapes, bytes), not of the zip container, so the same prediction gives the same
+hash on every machine and a row stays checkable when its file is not committed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..atomic import atomic_write
+from ..canvas import Canvas
+from ..trajectory import Centerline, Trajectory
+from .results import safe_name
+
+__all__ = [
+    "prediction_arrays",
+    "arrays_sha256",
+    "prediction_sha256",
+    "save_prediction",
+    "load_prediction",
+    "load_saved_prediction",
+    "PredictionDirMethod",
+]
+
+
+def prediction_arrays(pred: Trajectory | Centerline, rendered: np.ndarray | None = None,
+                      input_image: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The arrays :func:`save_prediction` writes (see the module docstring for the format)."""
+    arrays: dict[str, np.ndarray] = {}
+    if isinstance(pred, Trajectory):
+        arrays.update(kind=np.array("6dof"), t=pred.t, pos=pred.pos, quat=pred.quat)
+        if pred.contact is not None:
+            arrays["contact"] = pred.contact
+    else:
+        n = [len(s) for s in pred.strokes]
+        arrays.update(
+            kind=np.array("centerline"),
+            points=np.vstack(pred.strokes) if n else np.zeros((0, 2)),
+            widths=np.concatenate(pred.widths) if n else np.zeros(0),
+            offsets=np.concatenate([[0], np.cumsum(n)]).astype(np.int64),
+        )
+    if rendered is not None:
+        arrays["render"] = np.round(np.clip(rendered, 0.0, 1.0) * 255.0).astype(np.uint8)
+    if input_image is not None:
+        arrays["input"] = np.round(np.clip(input_image, 0.0, 1.0) * 255.0).astype(np.uint8)
+    return arrays
+
+
+def arrays_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """16 hex digits of the SHA-256 over the arrays in name order: name, dtype, shape, C-order bytes."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def prediction_sha256(path: str | os.PathLike) -> str:
+    """:func:`arrays_sha256` of a saved prediction file (ValueError when it is not one)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return arrays_sha256({k: z[k] for k in z.files})
+    except (OSError, EOFError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable prediction file ({type(e).__name__}: {e})") from None
+
+
+def save_prediction(path: str | os.PathLike, pred: Trajectory | Centerline, rendered: np.ndarray | None = None,
+                    input_image: np.ndarray | None = None) -> str:
+    """Save a prediction (and its render and input) as a compressed ``.npz``, atomically.
+
+    Returns the content hash (:func:`arrays_sha256`) that the row records.
+    """
+    arrays = prediction_arrays(pred, rendered, input_image)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    with atomic_write(path, "wb") as f:
+        f.write(buf.getvalue())
+    return arrays_sha256(arrays)
+
+
+def load_prediction(path: str | os.PathLike) -> Trajectory | Centerline:
+    """Read a prediction saved by :func:`save_prediction` (ValueError when malformed)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kind = str(z["kind"])
+            if kind == "6dof":
+                return Trajectory(z["t"], z["pos"], z["quat"], z["contact"] if "contact" in z else None)
+            if kind == "centerline":
+                pts, w, off = z["points"], z["widths"], z["offsets"]
+                return Centerline([pts[a:b] for a, b in zip(off[:-1], off[1:])], [w[a:b] for a, b in zip(off[:-1], off[1:])])
+    except (KeyError, OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a callibench prediction file ({type(e).__name__}: {e})") from None
+    except Exception as e:  # zipfile / array shape errors of a damaged file
+        if isinstance(e, ValueError):
+            raise ValueError(f"{path}: malformed prediction: {e}") from None
+        raise ValueError(f"{path}: not a callibench prediction file ({type(e).__name__}: {e})") from None
+    raise ValueError(f"{path}: prediction kind {kind!r} is neither '6dof' nor 'centerline'")
+
+
+
+def load_saved_prediction(path: str | os.PathLike) -> tuple[Trajectory | Centerline, np.ndarray | None, np.ndarray | None]:
+    """A saved prediction with its images: (prediction, render, input), the images float32
+    (H, W) coverage in [0, 1] or None where the file has none. ValueError when malformed."""
+    pred = load_prediction(path)
+    with np.load(path, allow_pickle=False) as z:
+        imgs = [z[k].astype(np.float32) / 255.0 if k in z else None for k in ("render", "input")]
+    return pred, imgs[0], imgs[1]
+
+
+
+class PredictionDirMethod:
+    """Scores predictions made elsewhere: ``DIR/<sample id>.npz`` in the :func:`save_prediction`
+    format (sample ids with characters outside ``[A-Za-z0-9._-]`` use ``_`` in file names).
+
+    The output kind is read from the first file; a missing or malformed file fails that sample.
+    """
+
+    version = "1"
+    uses_reference = False
+
+    def __init__(self, folder: str | os.PathLike, name: str | None = None) -> None:
+        self.folder = Path(folder)
+        files = sorted(self.folder.glob("*.npz"))
+        if not files:
+            raise FileNotFoundError(f"{self.folder}: no .npz prediction files")
+        self.name = name or f"predictions:{self.folder.name}"
+        first = load_prediction(files[0])
+        self.output = "6dof" if isinstance(first, Trajectory) else "centerline"
+
+    def setup(self, device: str = "cpu") -> None:
+        """Nothing to load."""
+
+    def predict(self, image: np.ndarray, canvas: Canvas, *, sample_id: str) -> Trajectory | Centerline:
+        """The stored prediction of ``sample_id``."""
+        p = self.folder / f"{safe_name(sample_id)}.npz"
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no prediction for sample {sample_id!r}")
+        return load_prediction(p)
+
