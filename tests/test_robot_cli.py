@@ -15,16 +15,20 @@ from callibench.data.mcap_io import Sample, SampleMeta, read_sample, write_sampl
 from callibench.trajectory import Trajectory  # noqa: E402
 
 
-def small_log(path, x_mm: float = 20.0):
+def small_log(path, x_mm: float = 20.0, jump_mm: float = 0.0):
+    """A 0.3 s, 30 mm smooth stroke from x_mm; ``jump_mm`` adds a step in x at frame 15 (one 10 ms frame)."""
     n = 31
     t = np.linspace(0.0, 0.3, n)
     u = t / t[-1]
     s = u * u * (3 - 2 * u)
     pos = np.stack([x_mm + 30 * s, 40 + 0 * s, 1.0 - 2.0 * s], axis=-1)
+    pos[15:, 0] += jump_mm
     meta = SampleMeta(sample_id="robot-cli-0", character="一", script="regular", calligrapher="synth-0",
                       synthetic=True, generator="test")
+    # The reader refuses a scan whose size disagrees with the canvas metadata: store one of the canvas's size.
+    px = meta.canvas.px
     return write_sample(path, Sample(Trajectory(t, pos, np.tile([0, 0, 0, 1.0], (n, 1))), meta,
-                                     image=np.zeros((16, 16), np.float32)))
+                                     image=np.zeros((px, px), np.float32)))
 
 
 def test_replay_cli_writes_log_and_report(tmp_path, capsys):
@@ -44,11 +48,14 @@ def test_replay_cli_writes_log_and_report(tmp_path, capsys):
     assert np.abs(ex.trajectory.pos - read_sample(log).trajectory.pos).max() < 1.0
 
 
-def test_replay_cli_out_of_reach_exits_1(tmp_path, capsys):
-    log = small_log(tmp_path / "far.mcap", x_mm=3000.0)
+def test_replay_cli_untracked_steps_exit_1(tmp_path, capsys):
+    # A log 3 m away is now refused by the reader (poses must lie near the cell), so the
+    # untracked steps come from a 60 mm jump in one frame (6 m/s): too fast for the arm.
+    log = small_log(tmp_path / "jump.mcap", x_mm=10.0, jump_mm=60.0)
     assert main(["replay", str(log)]) == 1
     report = json.loads(capsys.readouterr().out)
-    assert report["reachability"] == 0.0 and report["ik"]["unreachable"]["count"] == 31
+    assert report["reachability"] < 1.0 and report["ik"]["too_fast"]["count"] >= 1
+    assert report["ik"]["too_fast"]["step_ranges"][0][0] == 15
 
 
 def test_replay_cli_missing_file_is_a_usage_error(tmp_path, capsys):
