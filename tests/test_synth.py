@@ -28,13 +28,18 @@ from callibench.data.synth import (
     plan_dataset,
     synth_sample,
     write_character,
+    WorldRender,
+    world_setup,
 )
+from callibench.data.synth.world.ink import draw_ink_params
 from callibench.data.synth.writer import PHASE_AIR, PHASE_DRAW
 from callibench.geometry import quat_to_matrix
 from callibench.sim import BrushParams
 from callibench.trajectory import Centerline, segment_strokes
 
 SMALL = BrushParams(n_bristles=120, n_particles=20, n_kinematic=2)
+# The default world (footprint brush, world ink, measurement); the particle sizes only
+# matter for the control settings.
 SMALL_CFG = SynthConfig(seed=3, passes=1, world_bristles=120, world_particles=20)
 
 
@@ -147,7 +152,8 @@ def test_width_tracks_target():
     h = draw_habits(style, np.random.default_rng(1))
     strokes = centerline_strokes(CHAR, h)
     cal = calibrate(SMALL, math.radians(style.tilt_deg.mean))
-    _, _, stats = write_character(strokes, h, SMALL, cal, passes=1, ink=False)
+    render = WorldRender(world_setup("none"), SMALL, draw_ink_params(style.name, 0), DEFAULT_CANVAS)
+    _, _, stats = write_character(strokes, h, render, cal, passes=1, ink=False)
     # Measured (this brush, this character, 4 writers): 2.4-4.9 % mean relative footprint
     # width error before correction, 1.5-3.2 % after one pass, 0.7-1.8 % after two; on font
     # characters with the world brush, 5.4 % after one pass (24 characters). 6 % leaves
@@ -255,4 +261,5 @@ def test_build_resumes(tmp_path):
     assert again["skipped"] == 2 and again["written"] == []
     assert p.read_bytes() == before
     assert (tmp_path / "index.csv").is_file() and (tmp_path / "splits.json").is_file()
-    assert out["stats"][specs[0].sample_id]["iou"] > 0.5
+    # v2 world ink runs dry within a character, so the scan covers less of the font mask than v1's.
+    assert out["stats"][specs[0].sample_id]["iou"] > 0.4

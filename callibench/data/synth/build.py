@@ -1,5 +1,11 @@
-"""CalliTraj-synth: one sample (plan -> simulate-and-compare passes -> world scan -> log),
-and a whole dataset root, resumable and reproducible from a seed.
+"""CalliTraj-synth: one sample (plan -> simulate-and-compare passes on the world brush ->
+world ink and scan -> recorded trajectory -> log), and a whole dataset root, resumable and
+reproducible from a seed.
+
+v2 (``callibench.synth 2.0``): the world-gap setting (:mod:`.world.gap`) picks the brush
+(the footprint world brush, or the evaluator's particle brush as the control), the ink and
+the measurement; the planner's calibration and passes run on that same brush. This module
+never runs ``callibench.sim`` itself: the particle control lives in :mod:`.world.particle`.
 
 Reproducibility: the dataset plan (which calligrapher writes which character) depends only
 on (seed, sample index), and every random step of a sample draws from
@@ -20,11 +26,17 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ...canvas import DEFAULT_CANVAS, Canvas
-from ...sim import BrushParams, simulate
-from ..mcap_io import Sample, SampleMeta, read_meta, write_sample
+from ...sim import BrushParams  # the data type only
+from ...trajectory import Trajectory
+from ..mcap_io import Sample, SampleMeta, read_meta
+from .truth import TRUE_POSE_TOPIC, write_v2_log
 from .calib import Calibration, calibrate
 from .styles import CALLIGRAPHERS, CalligrapherStyle, Habits, calligrapher, draw_habits
-from .world import SUPERSAMPLE, WORLD_BRISTLES, WORLD_PARTICLES, draw_scan_params, render_scan, world_brush
+from .world.footprint import FootprintBrush, draw_footprint_brush, footprints
+from .world.gap import DEFAULT_WORLD_GAP, WorldSetup, world_setup
+from .world.ink import InkParams, deposit, draw_ink_params
+from .world.measure import draw_measurement_params, exact_measurement, record
+from .world.scan import SUPERSAMPLE, diffuse_along_fibres, draw_paper_params, draw_scan_params, render_scan
 from .writer import MAX_DEPTH_MM, PHASE_AIR, PHASE_DRAW, CharacterPlan, StrokeGeometry, centerline_strokes, plan_character
 
 __all__ = [
@@ -40,16 +52,28 @@ __all__ = [
     "distance_to_polyline",
     "write_character",
     "WorldSim",
-    "simulate_windows",
+    "WorldRender",
+    "TRUE_POSE_TOPIC",
     "measure_widths",
     "synth_sample",
+    "synth_log",
+    "SynthLog",
+    "world_for",
+    "dataset_version",
     "build_dataset",
 ]
 
 GENERATOR_NAME = "callibench.synth"
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "2.0"
 GENERATOR = f"{GENERATOR_NAME} {GENERATOR_VERSION}"
 DATASET_LABEL = "CalliTraj-synth"
+
+
+def dataset_version(n: int, seed: int, world_gap: str = DEFAULT_WORLD_GAP) -> str:
+    """The root's dataset version, e.g. ``callitraj-synth-n1000-seed0-v2.0`` (other world-gap
+    settings append ``-gap-<name>``)."""
+    base = f"callitraj-synth-n{n}-seed{seed}-v{GENERATOR_VERSION}"
+    return base if world_gap == DEFAULT_WORLD_GAP else f"{base}-gap-{world_gap}"
 
 
 @dataclass(frozen=True)
@@ -61,7 +85,10 @@ class SynthConfig:
         rate_hz: motion-capture rate of the trajectories, Hz (100-240 for real rigs).
         passes: simulate-and-compare depth/tip corrections before the final render.
         gain: step size of each correction (1 = a full Newton step on the calibration slope).
-        world_bristles, world_particles: world-brush resolution.
+        world_gap: which sim-to-real gap sources the world has (:data:`.world.gap.WORLD_GAPS`).
+        world_bristles, world_particles: resolution of the particle control brush (the
+            ``none``, ``ink`` and ``measurement`` settings); the defaults are BrushParams'
+            own, smaller values are for tests only.
         canvas: the character cell.
         max_strokes: characters with more strokes are not drawn into the dataset plan
             (keeps the per-character cost bounded).
@@ -71,8 +98,9 @@ class SynthConfig:
     rate_hz: float = 120.0
     passes: int = 1
     gain: float = 0.8
-    world_bristles: int = WORLD_BRISTLES
-    world_particles: int = WORLD_PARTICLES
+    world_gap: str = DEFAULT_WORLD_GAP
+    world_bristles: int = BrushParams().n_bristles
+    world_particles: int = BrushParams().n_particles
     canvas: Canvas = DEFAULT_CANVAS
     max_strokes: int = 16
 
@@ -81,6 +109,7 @@ class SynthConfig:
             raise ValueError(f"rate_hz must be a motion-capture rate in [100, 240] Hz, got {self.rate_hz}")
         if self.passes < 0:
             raise ValueError(f"passes must be >= 0, got {self.passes}")
+        world_setup(self.world_gap)  # an unknown name fails here, naming the choices
 
 
 @dataclass(frozen=True)
@@ -226,7 +255,7 @@ def measure_widths(plan: CharacterPlan, contours: np.ndarray, in_contact: np.nda
 def write_character(
     strokes: list[StrokeGeometry],
     habits: Habits,
-    brush: BrushParams,
+    render: "WorldRender",
     calib: Calibration,
     *,
     rate_hz: float = 120.0,
@@ -234,12 +263,10 @@ def write_character(
     gain: float = 0.8,
     stroke_tilt: np.ndarray | None = None,
     stroke_azimuth: np.ndarray | None = None,
-    canvas: Canvas = DEFAULT_CANVAS,
-    brush_seed: int = 0,
     ink: bool = True,
-) -> tuple[CharacterPlan, Any, dict[str, Any]]:
+) -> tuple[CharacterPlan, "WorldSim", dict[str, Any]]:
     """Plan a character, correct depths and tip placement with ``passes`` simulate-and-compare
-    passes on ``brush``, and simulate the final plan (ink on ``canvas`` when ``ink``).
+    passes on the world brush ``render`` runs, and run the final plan (ink when ``ink``).
 
     Returns (plan, final WorldSim, stats) with stats: "width_mae_mm", "width_rel_err" (mean
     |w_sim - w_target| / w_target over drawing frames in contact), "tip_median_mm" (mean
@@ -254,7 +281,7 @@ def write_character(
         plan = plan_character(strokes, habits, calib, depths, tip_corrections=corr, stroke_tilt=stroke_tilt,
                               stroke_azimuth=stroke_azimuth, rate_hz=rate_hz)
         last = p == passes
-        res = simulate_windows(plan, brush, canvas, brush_seed, ink and last)
+        res = render(plan, ink and last)
         w_sim, resid, per = measure_widths(plan, res.contours, res.in_contact, strokes)
         err = np.abs(per["width"] - per["target"])
         history.append(float(err.mean()) if len(err) else math.nan)
@@ -289,42 +316,55 @@ def write_character(
 
 @dataclass
 class WorldSim:
-    """What the builder needs from simulating one character: (T, 128, 2) footprint contours
-    (NaN off contact), (T,) contact flags and the deposited ink (H, W) on the canvas."""
+    """What the builder needs from running one character through the world brush:
+    (T, 128, 2) footprint contours (NaN off contact), (T,) contact flags, the deposited ink
+    (H, W) on the supersampled canvas (None when not inked) and the per-frame ink load
+    fraction (T,) (ones where the ink never runs dry)."""
 
     contours: np.ndarray
     in_contact: np.ndarray
-    ink: np.ndarray
+    ink: np.ndarray | None
+    load: np.ndarray | None = None
 
 
-SEGMENT_MARGIN_FRAMES = 6  # airborne frames simulated before and after each pen-down window
+@dataclass
+class WorldRender:
+    """The world that writes one character: brush (the footprint brush, or the particle
+    control's BrushParams), ink, and the supersampled canvas. Calling it runs a plan.
 
-
-def simulate_windows(plan: CharacterPlan, brush: BrushParams, canvas: Canvas, seed: int, ink: bool) -> WorldSim:
-    """Simulate only the pen-down windows of a plan (press-in to lift, plus a few airborne
-    frames either side), each from a brush at rest, and merge them.
-
-    Airborne frames are about 40 % of a character and deposit nothing; between windows the
-    brush travels 10-25 mm through the air, over which the simulator's bristles return to
-    rest within a few frames (projection gains 0.55-0.95 per frame), so starting each window
-    at rest changes little and saves that share of the particle updates. Ink merges by
-    saturating coverage, 1 - prod(1 - ink_w), as eq. (5) does within one run.
+    Attributes:
+        setup: the world-gap setting.
+        brush: FootprintBrush (world) or BrushParams (control).
+        ink_params: the calligrapher's ink load and stripes.
+        canvas: the supersampled canvas the ink is deposited on.
+        brush_seed: seed of the particle brush's geometry (control only).
     """
-    tr = plan.trajectory
-    T = len(tr)
-    active = plan.phase != PHASE_AIR
-    edges = np.flatnonzero(np.diff(np.r_[0, active.astype(np.int8), 0]))
-    contours = np.full((T, 128, 2), np.nan)
-    contact = np.zeros(T, dtype=bool)
-    paper = np.ones(canvas.shape, dtype=np.float32)
-    for a, b in zip(edges[::2], edges[1::2]):
-        lo, hi = max(a - SEGMENT_MARGIN_FRAMES, 0), min(b + SEGMENT_MARGIN_FRAMES, T)
-        r = simulate(tr.slice(lo, hi), brush, canvas, seed=seed, ink=ink)
-        contours[lo:hi] = r.contours
-        contact[lo:hi] |= r.in_contact
-        if ink:
-            paper *= np.float32(1.0) - r.ink
-    return WorldSim(contours=contours, in_contact=contact, ink=(np.float32(1.0) - paper).astype(np.float32))
+
+    setup: WorldSetup
+    brush: FootprintBrush | BrushParams
+    ink_params: InkParams
+    canvas: Canvas
+    brush_seed: int = 0
+
+    def __call__(self, plan: CharacterPlan, ink: bool) -> WorldSim:
+        tr = plan.trajectory
+        if isinstance(self.brush, FootprintBrush):
+            fp = footprints(tr, self.brush)
+            contours, contact, tip_dir, centre = fp.contours, fp.in_contact, fp.tip_dir, fp.centre
+            sim_ink = None
+        else:
+            from .world.particle import particle_windows
+
+            contours, contact, sim_ink = particle_windows(
+                tr, plan.phase != PHASE_AIR, self.brush, self.canvas, self.brush_seed, ink and not self.setup.world_ink)
+            # Stripes of the world ink on particle footprints run along the planned motion.
+            tip_dir, centre = plan.heading + np.pi, None
+        if not ink:
+            return WorldSim(contours, contact, None)
+        if sim_ink is not None:
+            return WorldSim(contours, contact, sim_ink)
+        img, load = deposit(contours, contact, tip_dir, self.canvas, self.ink_params, load=self.setup.world_ink, centre=centre)
+        return WorldSim(contours, contact, img, load)
 
 
 def _stroke_jitter(style: CalligrapherStyle, habits: Habits, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -335,17 +375,48 @@ def _stroke_jitter(style: CalligrapherStyle, habits: Habits, n: int, rng: np.ran
     return np.clip(tilt, 0.0, math.radians(40.0)), az
 
 
-def _calibration_for(style: CalligrapherStyle, brush: BrushParams, cfg: SynthConfig) -> Calibration:
+def _calibration_for(style: CalligrapherStyle, brush: FootprintBrush | BrushParams, cfg: SynthConfig) -> Calibration:
     # One calibration per writer and brush at the writer's mean tilt; the lean offset is
     # rescaled per frame by tan(tilt) (Calibration.offset), so it need not be re-measured.
     return calibrate(brush, math.radians(style.tilt_deg.mean), 0, cfg.rate_hz)
 
 
-def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str | os.PathLike[str] | None = None,
-                 *, font_char: Any = None) -> tuple[Sample, dict[str, Any]]:
-    """Generate sample ``spec``: trajectory, world scan and metadata. Returns (Sample, stats).
+@dataclass
+class SynthLog:
+    """One generated log: the Sample as written (recorded trajectory, scan, metadata), the
+    true world trajectory (written on TRUE_POSE_TOPIC), and the build statistics."""
+
+    sample: Sample
+    true: Trajectory
+    stats: dict[str, Any]
+
+    def write(self, path: str | os.PathLike[str]) -> Path:
+        """Write the log atomically (the true motion on TRUE_POSE_TOPIC)."""
+        return write_v2_log(path, self.sample, self.true)
+
+
+def world_for(style: CalligrapherStyle, cfg: SynthConfig) -> WorldRender:
+    """The world brush, ink and supersampled canvas that write ``style``'s characters."""
+    setup = world_setup(cfg.world_gap)
+    hi = Canvas(cfg.canvas.size_mm, cfg.canvas.px * SUPERSAMPLE)
+    ink_p = draw_ink_params(style.name, cfg.seed)
+    if setup.footprint_brush:
+        return WorldRender(setup, draw_footprint_brush(style.name, cfg.seed), ink_p, hi)
+    from .world.particle import control_brush
+
+    brush_seed = int(zlib.crc32(f"{cfg.seed}/{style.name}".encode()))
+    return WorldRender(setup, control_brush(cfg.world_bristles, cfg.world_particles), ink_p, hi, brush_seed)
+
+
+def synth_log(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str | os.PathLike[str] | None = None,
+              *, font_char: Any = None) -> SynthLog:
+    """Generate sample ``spec``: the true trajectory, the world scan, the recorded trajectory
+    and the metadata.
 
     ``font_char`` may pass a preloaded FontCharacter (else it is loaded from the stroke data).
+    Random draws: habits, stroke jitter and scan from rng [seed, index, 0x57] (as v1); the
+    paper's fibre spread from [seed, index, 0x58]; the measurement from [seed, index, 0x59];
+    so a sheet keeps its scan and paper whatever the world-gap setting.
     """
     from ..fontdata import load_character
 
@@ -355,22 +426,35 @@ def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str |
     habits = draw_habits(style, rng)
     strokes = centerline_strokes(fc.centerline, habits)
     tilt, az = _stroke_jitter(style, habits, len(strokes), rng)
-    brush = world_brush(style, cfg.seed, n_bristles=cfg.world_bristles, n_particles=cfg.world_particles)
-    calib = _calibration_for(style, brush, cfg)
-    hi = Canvas(cfg.canvas.size_mm, cfg.canvas.px * SUPERSAMPLE)
-    brush_seed = int(zlib.crc32(f"{cfg.seed}/{style.name}".encode()))
+    world = world_for(style, cfg)
+    calib = _calibration_for(style, world.brush, cfg)
     plan, res, stats = write_character(
-        strokes, habits, brush, calib, rate_hz=cfg.rate_hz, passes=cfg.passes, gain=cfg.gain,
-        stroke_tilt=tilt, stroke_azimuth=az, canvas=hi, brush_seed=brush_seed,
+        strokes, habits, world, calib, rate_hz=cfg.rate_hz, passes=cfg.passes, gain=cfg.gain,
+        stroke_tilt=tilt, stroke_azimuth=az,
     )
+    assert res.ink is not None
     scan_p = draw_scan_params(rng)
-    scan = render_scan(res.ink, cfg.canvas, scan_p, rng)
+    paper_p = draw_paper_params(np.random.default_rng([cfg.seed, spec.index, 0x58]), scan_p.fibre_angle)
+    ink_hi = res.ink
+    if world.setup.world_ink:
+        ink_hi = diffuse_along_fibres(ink_hi, paper_p, world.canvas.mm_per_px)
+    scan = render_scan(ink_hi, cfg.canvas, scan_p, rng)
     stats["iou"] = _iou(scan, fc.ink)
-    traj = plan.trajectory
-    traj.contact = res.in_contact.copy()  # the world brush's own contact, as a sensor would see it
+    true = plan.trajectory
+    true.contact = res.in_contact.copy()  # the world brush's own contact, as a sensor would see it
+    if world.setup.measured:
+        meas = draw_measurement_params(np.random.default_rng([cfg.seed, spec.index, 0x59]), cfg.canvas.size_mm)
+    else:
+        meas = exact_measurement(cfg.canvas.size_mm)
+    recorded = record(true, meas, np.random.default_rng([cfg.seed, spec.index, 0x5A]))
+    stats["recorded_true_mm"] = float(np.mean(np.linalg.norm(recorded.pos - true.pos, axis=1)))
+    if res.load is not None:
+        draw = true.contact
+        stats["dry_frames"] = float(np.mean(res.load[draw] < 0.3)) if np.any(draw) else 0.0
     extra = {
         "dataset": DATASET_LABEL,
         "generator_version": GENERATOR_VERSION,
+        "world_gap": world.setup.name,
         "seed": cfg.seed,
         "sample_index": spec.index,
         "rate_hz": cfg.rate_hz,
@@ -378,7 +462,11 @@ def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str |
         "segments": plan.segments,
         "air_peaks_mm": [round(float(x), 4) for x in plan.air_peaks_mm],
         "scan": scan_p.to_dict(),
-        "world_brush_seed": brush_seed,
+        "ink": world.ink_params.to_dict() if world.setup.world_ink else None,
+        "paper": paper_p.to_dict() if world.setup.world_ink else None,
+        "measurement": meas.to_dict(),
+        "true_pose_topic": TRUE_POSE_TOPIC,
+        "world_brush_seed": world.brush_seed,
         "stats": {k: (round(v, 5) if isinstance(v, float) else v) for k, v in stats.items() if k != "passes_width_mae_mm"},
         "passes_width_mae_mm": [round(v, 5) for v in stats["passes_width_mae_mm"]],
     }
@@ -388,13 +476,21 @@ def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str |
         script=style.script,
         calligrapher=style.name,
         synthetic=True,
-        brush=brush.to_dict(),
+        brush=world.brush.to_dict(),
         canvas=cfg.canvas,
         n_segments=plan.n_segments,
         generator=GENERATOR,
         extra=extra,
     )
-    return Sample(trajectory=traj, meta=meta, image=scan), stats
+    return SynthLog(Sample(trajectory=recorded, meta=meta, image=scan), true, stats)
+
+
+def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str | os.PathLike[str] | None = None,
+                 *, font_char: Any = None) -> tuple[Sample, dict[str, Any]]:
+    """Generate sample ``spec`` (see :func:`synth_log`) -> (Sample with the recorded
+    trajectory, stats); the true trajectory is in ``synth_log(...).true``."""
+    log = synth_log(spec, cfg, data, font_char=font_char)
+    return log.sample, log.stats
 
 
 def _iou(scan: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
@@ -404,6 +500,7 @@ def _iou(scan: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
 
 
 MANIFEST_NAME = "synth.json"
+_GROWS = ("n", "dataset_version")
 
 
 def _check_manifest(root: Path, manifest: dict[str, Any]) -> None:
@@ -415,13 +512,15 @@ def _check_manifest(root: Path, manifest: dict[str, Any]) -> None:
     path = root / MANIFEST_NAME
     if path.is_file():
         old = json.loads(path.read_text("utf-8"))
-        diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
+        # n (and the version name that quotes it) may grow: a plan is a prefix of a larger one.
+        diff = sorted(k for k in set(old) | set(manifest) if k not in _GROWS and old.get(k) != manifest.get(k))
         if diff:
             raise ValueError(
                 f"{path}: this root was built with a different CalliTraj-synth configuration "
                 f"(differs in {diff}); use a new --out, or the same settings to resume"
             )
-        return
+        if int(manifest.get("n", 0)) <= int(old.get("n", 0)):
+            return
     atomic_write_text(path, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
 
 
@@ -439,9 +538,9 @@ def _is_done(path: Path) -> bool:
 
 def _work(args: tuple[SampleSpec, SynthConfig, str, str | None]) -> tuple[str, dict[str, Any]]:
     spec, cfg, root, data = args
-    sample, stats = synth_sample(spec, cfg, data)
-    write_sample(spec.path(Path(root)), sample)
-    return spec.sample_id, stats
+    log = synth_log(spec, cfg, data)
+    log.write(spec.path(Path(root)))
+    return spec.sample_id, log.stats
 
 
 def build_dataset(
@@ -475,6 +574,7 @@ def build_dataset(
         "rate_hz": cfg.rate_hz,
         "passes": cfg.passes,
         "gain": cfg.gain,
+        "world_gap": cfg.world_gap,
         "world_brush": [cfg.world_bristles, cfg.world_particles],
         "max_strokes": cfg.max_strokes,
         "canvas": cfg.canvas.to_dict(),
@@ -484,6 +584,8 @@ def build_dataset(
         manifest["pool"] = {"n": len(pool), "crc32": f"{zlib.crc32(''.join(pool).encode()):08x}", "exclude_test": exclude_test}
         specs = plan_dataset(n, cfg.seed, pool, max_strokes=cfg.max_strokes, strokes_of=lambda c: stroke_count(c, data))
     specs = list(specs)
+    manifest["n"] = len(specs)
+    manifest["dataset_version"] = dataset_version(len(specs), cfg.seed, cfg.world_gap)
     _check_manifest(root, manifest)
     todo = [s for s in specs if not _is_done(s.path(root))]
     stats: dict[str, Any] = {}

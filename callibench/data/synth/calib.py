@@ -1,4 +1,6 @@
-"""CalliTraj-synth: width -> depth calibration and footprint offsets measured on the simulator.
+"""CalliTraj-synth: width -> depth calibration and footprint offsets measured on the brush
+that writes the scans (v2: the world's footprint brush; the ``none`` control and v1: the
+particle brush, run by :mod:`.world.particle`).
 
 A brush writes straight strokes at a range of tip depths, leaning ``tilt`` rad toward the
 left of its motion (tilt azimuth +90 deg from the motion direction). On the steady middle
@@ -19,9 +21,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from ...sim import BrushParams, simulate_batch
+from ...sim import BrushParams  # the data type only: the particle runs live in world/particle.py
 from ...trajectory import Trajectory
 from .geometry import lean_quat
+from .world.footprint import FootprintBrush, footprints
 
 __all__ = ["Calibration", "calibrate", "CALIBRATION_DEPTHS_MM"]
 
@@ -97,18 +100,25 @@ def _probe(depth: float, tilt: float, rate_hz: float, speed_mm_s: float) -> Traj
 
 
 @lru_cache(maxsize=64)
-def calibrate(params: BrushParams, tilt: float, seed: int = 0, rate_hz: float = 120.0, speed_mm_s: float = 45.0) -> Calibration:
+def calibrate(params: BrushParams | FootprintBrush, tilt: float, seed: int = 0, rate_hz: float = 120.0,
+              speed_mm_s: float = 45.0) -> Calibration:
     """Measure the :class:`Calibration` of brush ``params`` at ``tilt`` rad (cached).
 
-    One batched simulation of len(CALIBRATION_DEPTHS_MM) strokes of 110 frames at
-    ``rate_hz`` and ``speed_mm_s``; about 1-3 s for the default brush on one core.
+    len(CALIBRATION_DEPTHS_MM) straight strokes of 110 frames at ``rate_hz`` and
+    ``speed_mm_s``: for a FootprintBrush (v2 world) through :func:`footprints` (milliseconds);
+    for BrushParams one batched particle simulation (about 1-3 s for the default brush).
     """
     tilt = float(round(tilt, 3))
     trajs = [_probe(d, tilt, rate_hz, speed_mm_s) for d in CALIBRATION_DEPTHS_MM]
-    res = simulate_batch(trajs, params, seed=seed, ink=False)
+    if isinstance(params, FootprintBrush):
+        res = [(footprints(tr, params).contours, tr.pos) for tr in trajs]
+    else:
+        from .world.particle import particle_probe_contours
+
+        res = particle_probe_contours(params, trajs, seed)
     widths, lean, drag = [], [], []
-    for tr, r in zip(trajs, res):
-        c = r.contours[_STEADY]
+    for tr, (contours, sim_pos) in zip(trajs, res):
+        c = contours[_STEADY]
         ok = np.all(np.isfinite(c[:, :, 0]), axis=1)
         if not np.any(ok):
             widths.append(0.0)
@@ -116,7 +126,7 @@ def calibrate(params: BrushParams, tilt: float, seed: int = 0, rate_hz: float = 
             drag.append(0.0)
             continue
         c = c[ok]
-        tip = r.pos[_STEADY][ok, :2]
+        tip = sim_pos[_STEADY][ok, :2]
         widths.append(float(np.mean(c[:, :, 1].max(1) - c[:, :, 1].min(1))))
         off = np.mean(c.mean(axis=1) - tip, axis=0)
         lean.append(float(off[1]))  # lean direction is +y for motion along +x

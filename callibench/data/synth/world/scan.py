@@ -1,12 +1,9 @@
-"""CalliTraj-synth: the "world" that writes the scans.
+"""CalliTraj-synth world: paper and scanner (shared by v1 and v2).
 
-The benchmark's default simulator is meant to approximate a real brush, not to be one. So
-the scans are rendered by a different brush and an ink/paper/scanner model on top:
+Deposited ink coverage, rendered at SUPERSAMPLE x the canvas resolution, goes through:
 
-* world brush: per-calligrapher BrushParams drawn around the defaults (size from the
-  calligrapher's ``brush_scale``, stiffness, damping, friction, spreading, taper and tip
-  shape jittered), at a higher particle resolution (600 x 50 = 30,000 particles against
-  the default 25,000: more, not ten times more, so it stays affordable on a CPU);
+* v2 only (the ``ink`` world-gap source): a short anisotropic diffusion along the sheet's
+  fibre direction (:func:`diffuse_along_fibres`);
 * ink bleed: the deposited coverage, rendered at twice the canvas resolution, diffuses
   into the paper (Gaussian blur) and the diffused ink saturates through a logistic
   nonlinearity, so edges feather and thin lines thicken a little;
@@ -20,54 +17,17 @@ Every step is seeded.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 
-from ...canvas import Canvas
-from ...sim import BrushParams
-from .styles import CalligrapherStyle
+from ....canvas import Canvas
 
-__all__ = ["WORLD_BRISTLES", "WORLD_PARTICLES", "ScanParams", "world_brush", "draw_scan_params", "render_scan"]
+__all__ = ["SUPERSAMPLE", "ScanParams", "draw_scan_params", "render_scan", "PaperParams", "draw_paper_params", "diffuse_along_fibres"]
 
-WORLD_BRISTLES = 600
-WORLD_PARTICLES = 50
 SUPERSAMPLE = 2  # world ink is rendered at this multiple of the canvas resolution
-
-
-def world_brush(style: CalligrapherStyle, seed: int, *, n_bristles: int = WORLD_BRISTLES,
-                n_particles: int = WORLD_PARTICLES) -> BrushParams:
-    """The calligrapher's own brush: BrushParams drawn around the defaults from ``seed``.
-
-    Relative spreads (1 sd): size from the style's brush_scale mean, compliance 5 %,
-    damping, friction and spreading 10 %, taper and tip fraction 10 %, fold fan 15 %.
-    ``n_bristles`` / ``n_particles`` set the resolution (tests pass small values).
-    """
-    rng = np.random.default_rng([seed, 0x5EED, sum(map(ord, style.name))])
-    d = BrushParams()
-
-    def jit(v: float, rel: float, lo: float, hi: float) -> float:
-        return float(np.clip(v * (1.0 + rel * rng.standard_normal()), lo, hi))
-
-    scale = float(np.clip(style.brush_scale.mean * (1.0 + 0.02 * rng.standard_normal()), 0.8, 1.2))
-    return replace(
-        d,
-        n_bristles=int(n_bristles),
-        n_particles=int(n_particles),
-        n_kinematic=max(1, int(round(d.n_kinematic * n_particles / d.n_particles))),
-        length_mm=d.length_mm * scale,
-        root_radius_mm=d.root_radius_mm * scale,
-        compliance_root=jit(d.compliance_root, 0.05, 0.5, 1.0),
-        compliance_tip=jit(d.compliance_tip, 0.05, 0.2, 1.0),
-        damping=jit(d.damping, 0.1, 0.0, 0.9),
-        friction=jit(d.friction, 0.1, 0.0, 0.9),
-        spreading=jit(d.spreading, 0.1, 0.0, 20.0),
-        taper_power=jit(d.taper_power, 0.1, 0.2, 2.0),
-        tip_fraction=jit(d.tip_fraction, 0.1, 0.0, 0.2),
-        fold_fan=jit(d.fold_fan, 0.15, 0.0, 1.0),
-    )
 
 
 @dataclass(frozen=True)
@@ -149,3 +109,54 @@ def render_scan(ink_hi: np.ndarray, canvas: Canvas, p: ScanParams, rng: np.rando
     small = p.paper_tone + (1.0 - p.paper_tone) * small
     small = small + p.noise_sd * rng.standard_normal(small.shape).astype(np.float32)
     return np.clip(small, 0.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PaperParams:
+    """v2 paper of one sheet: how deposited ink spreads along the fibres before it dries.
+
+    Attributes:
+        fibre_angle: fibre direction, rad, counter-clockwise from the image's +u axis as
+            displayed (the same angle as ScanParams.fibre_angle, so texture and spread agree).
+        length_mm: sd of the spread along the fibres, mm, in [0.1, 0.4].
+        anisotropy: along / across ratio of the spread, in [1.5, 3].
+    """
+
+    fibre_angle: float
+    length_mm: float
+    anisotropy: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: round(float(v), 6) for k, v in asdict(self).items()}
+
+
+def draw_paper_params(rng: np.random.Generator, fibre_angle: float) -> PaperParams:
+    """One sheet's fibre spread, from the ranges fixed in issue 16 (docs/synth.md)."""
+    return PaperParams(fibre_angle=float(fibre_angle), length_mm=float(rng.uniform(0.1, 0.4)),
+                       anisotropy=float(rng.uniform(1.5, 3.0)))
+
+
+def fibre_kernel(p: PaperParams, mm_per_px: float) -> np.ndarray:
+    """Normalised anisotropic Gaussian kernel (K, K) float32: sd ``length_mm`` along the
+    fibre direction, ``length_mm / anisotropy`` across it, in pixels of ``mm_per_px``."""
+    sa = max(p.length_mm / mm_per_px, 1e-3)
+    sc = max(p.length_mm / p.anisotropy / mm_per_px, 1e-3)
+    r = int(np.ceil(3.0 * sa))
+    dv, du = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float64)
+    c, s = np.cos(p.fibre_angle), np.sin(p.fibre_angle)
+    # Image v runs down, so the displayed direction at angle a is (cos a, -sin a) in (u, v).
+    along = du * c - dv * s
+    across = du * s + dv * c
+    k = np.exp(-0.5 * ((along / sa) ** 2 + (across / sc) ** 2))
+    return (k / k.sum()).astype(np.float32)
+
+
+def diffuse_along_fibres(ink: np.ndarray, p: PaperParams, mm_per_px: float) -> np.ndarray:
+    """Deposited coverage (H, W) -> the same ink spread along the fibres (H, W) float32.
+
+    A linear diffusion (the kernel sums to 1, so the ink mass is kept away from the border);
+    ink spreading past the sheet edge is lost.
+    """
+    k = fibre_kernel(p, mm_per_px)
+    out = cv2.filter2D(np.asarray(ink, np.float32), -1, k, borderType=cv2.BORDER_CONSTANT)
+    return np.clip(out, 0.0, 1.0)
