@@ -574,6 +574,8 @@ def csv_case(rng: np.random.Generator, k: int) -> Case:
         cells = cells[: int(rng.integers(1, 8))]
         verdict, name = "error", "short row"
     elif kind == 11:
+        row = max(row, 2)  # the first row keeps t = 0, so the shift lengthens the recording
+        cells = lines[row].split(",")
         cells[0] = repr(float(cells[0]) + float(rng.choice([3601.0, 1e6])))
         for j in range(row + 1, N_FRAMES + 1):
             c = lines[j].split(",")

@@ -303,7 +303,7 @@ def write_sample(path: str | os.PathLike, sample: Sample, *, compression: str = 
     path = Path(path)
     pos_m = traj.pos / MM_PER_M
     with atomic_write(path, "wb") as f:
-        w = Writer(f, compression=comp)
+        w = Writer(f, compression=comp, enable_data_crcs=True)  # the data-section CRC covers records outside chunks (metadata)
         w.start(profile="", library=f"callibench {_version()}")
         pose_schema = w.register_schema("foxglove.PoseInFrame", "jsonschema", fx.schema_bytes(fx.POSE_IN_FRAME))
         pose_ch = w.register_channel(POSE_TOPIC, "json", pose_schema, metadata={"units": "m", "frame_id": FRAME_ID})
