@@ -56,6 +56,13 @@ def _leaderboard(args: argparse.Namespace) -> int:
     files = result_files(given or [Path(DEFAULT_RESULTS)])
     if not files:
         raise CliError(f"no result files under {', '.join(map(str, given or [DEFAULT_RESULTS]))}")
+    if args.pack:
+        from .eval.budget import pack_predictions
+
+        got = pack_predictions(files, args.pack)
+        note = f"; {got['missing']} row(s) have no prediction file here" if got["missing"] else ""
+        print(f"wrote {args.pack}: {got['files']} prediction files, {got['bytes'] / 2**20:.1f} MiB{note}")
+        return 0
     rows = load_result_rows(files)
     if args.scale:
         from .eval.scale import run_scale_command
@@ -191,6 +198,9 @@ def register(groups: dict[str, Any]) -> None:
                    help="write README.md, leaderboard.tex, index.html and leaderboard.csv into DIR")
     p.add_argument("--figures", nargs="?", const="leaderboard/figures", default=None, metavar="DIR",
                    help="also draw a Fig. 5-style PNG per split from the saved predictions (default DIR: leaderboard/figures)")
+    p.add_argument("--pack", metavar="OUT.tar", default=None,
+                   help="only write every saved prediction of the given runs that exists here into one tar "
+                   "(outside git; unpack into the results folder to restore them)")
     p.add_argument("--plot", default=None, help="also write a bar plot with CIs (PNG/PDF/SVG)")
     p.add_argument("--metric", default="cldice", help="metric of the bar plot (default: cldice)")
     p.add_argument("--n-boot", type=int, default=2000, help="bootstrap resamples (default 2000)")
