@@ -66,17 +66,23 @@ def _run(tr: Trajectory, prm: BrushParams, **kw):
 
 
 @pytest.mark.parametrize("scene", sorted(SCENES))
-def test_fast_loop_without_cheap_air_is_bit_identical_to_the_reference(scene: str) -> None:
+def test_fast_loop_without_cheap_air_matches_the_reference(scene: str) -> None:
     tr = SCENES[scene]()
     ref = _run(tr, SMALL, engine="reference")
     new = _run(tr, SMALL, air="full")
     assert ref.in_contact.any()
     assert not new.air.any()
-    assert np.array_equal(new.particles, ref.particles)
-    assert np.array_equal(new.final_particles, ref.final_particles)
+    # Heights never depend on xy (integration is per coordinate, the fold and the paper set z
+    # from the pose only), and the z arithmetic is the reference's: contact sets are identical.
+    assert np.array_equal(new.particles[..., 2], ref.particles[..., 2])
     assert np.array_equal(new.chi, ref.chi) and np.array_equal(new.n_contact, ref.n_contact)
-    assert np.array_equal(new.contours, ref.contours, equal_nan=True)
-    assert new.ink.tobytes() == ref.ink.tobytes()
+    # The fold's xy offsets are summed in another order (float32 rounding only).
+    assert np.abs(new.particles - ref.particles).max() < 1e-4
+    assert np.abs(new.final_particles - ref.final_particles).max() < 1e-4
+    on = ref.in_contact
+    assert np.array_equal(np.isnan(new.contours), np.isnan(ref.contours))
+    assert np.abs(new.contours[on] - ref.contours[on]).max() < 0.05  # a grid cell at most, where a particle sits on a cell edge
+    assert np.abs(new.ink - ref.ink).max() < 0.05 and np.abs(new.ink - ref.ink).mean() < 1e-4
 
 
 @pytest.mark.parametrize("scene", ["long_air", "bent_lift", "straight"])
@@ -144,7 +150,7 @@ def test_brush_too_small_for_affine_fit_runs_in_full() -> None:
     tr = two_strokes_long_air()
     new, ref = _run(tr, prm), _run(tr, prm, engine="reference")
     assert not new.air.any()
-    assert np.array_equal(new.particles, ref.particles)
+    assert np.abs(new.particles - ref.particles).max() < 1e-4
 
 
 def test_unknown_engine_or_air_mode_is_refused() -> None:
@@ -182,3 +188,26 @@ def _affine_residual(x: np.ndarray, prm: BrushParams) -> float:
         coef, *_ = np.linalg.lstsq(D, Y, rcond=None)
         worst = max(worst, float(np.abs(Y - D @ coef).max()))
     return worst
+
+
+def test_batched_ink_is_bit_identical_to_frame_by_frame_deposits() -> None:
+    from callibench.sim import InkAccumulator
+
+    rng = np.random.default_rng(5)
+    for canvas in (Canvas(), Canvas(size_mm=30.0, px=100)):
+        polys = []
+        for _ in range(120):
+            a = np.sort(rng.uniform(0.0, 2 * np.pi, 128))
+            r = rng.uniform(0.02, 9.0) * (1 + 0.3 * rng.standard_normal(128))  # some self-intersect
+            c = rng.uniform(-8.0, canvas.size_mm + 8.0, 2)  # some off the canvas
+            polys.append(np.stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a)], axis=-1))
+        polys = np.array(polys)
+        e = rng.choice([1.0, 0.5, 0.37, 0.0, 2.0], len(polys))
+        one = InkAccumulator(canvas)
+        for p, x in zip(polys, e):
+            one.add(p, exposure=float(x))
+        many = InkAccumulator(canvas)
+        many.add_many(polys, e, max_cells=4000)  # many chunks
+        assert one.image().tobytes() == many.image().tobytes()
+    with pytest.raises(ValueError, match="exposures"):
+        InkAccumulator(Canvas()).add_many(polys[:2], np.array([1.0, -1.0]))

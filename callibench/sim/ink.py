@@ -61,28 +61,31 @@ def frame_exposure(t: np.ndarray, reference_rate_hz: float = INK_REFERENCE_RATE_
 
 def _scanline_fill(pts: np.ndarray, H: int, W: int) -> np.ndarray:
     """Cells (H, W) whose centres (i + 0.5, j + 0.5) lie inside the closed polygon ``pts``
-    (M, 2) given as continuous (u, v) cell coordinates; float32 0/1, even-odd rule."""
+    (M, 2) given as continuous (u, v) cell coordinates; float32 0/1, even-odd rule.
+
+    Each edge crosses the row centres r + 0.5 in [min(v), max(v)) (half-open, so a vertex on
+    a row counts once), found per edge instead of testing every edge on every row; a cell is
+    inside when an odd number of its row's crossings u_c satisfy u_c <= j + 0.5, i.e. a +1
+    mark at column ceil(u_c - 0.5) and the parity of the running sum.
+    """
     x0, y0 = pts[:, 0], pts[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
-    yc = np.arange(H, dtype=np.float64)[:, None] + 0.5  # (H, 1) row centres
-    # Half-open rule [min, max) so a vertex on a row counts once.
-    crosses = (np.minimum(y0, y1) <= yc) & (yc < np.maximum(y0, y1))  # (H, M)
-    dy = np.where(y1 != y0, y1 - y0, 1.0)
-    xc = np.where(crosses, x0 + (yc - y0) * ((x1 - x0) / dy), np.inf)
-    xc.sort(axis=1)
-    n_max = int(crosses.sum(axis=1).max()) if H else 0
-    if n_max < 2:
+    x1, y1 = np.concatenate([x0[1:], x0[:1]]), np.concatenate([y0[1:], y0[:1]])
+    # Rows r with min(y) <= r + 0.5 < max(y): r in [ceil(min - 0.5), ceil(max - 0.5)).
+    r_lo = np.clip(np.ceil(np.minimum(y0, y1) - 0.5), 0, H).astype(np.int64)
+    r_hi = np.clip(np.ceil(np.maximum(y0, y1) - 0.5), 0, H).astype(np.int64)
+    n = np.maximum(r_hi - r_lo, 0)
+    total = int(n.sum())
+    if total == 0:
         return np.zeros((H, W), dtype=np.float32)
-    xa, xb = xc[:, 0 : n_max - 1 : 2], xc[:, 1:n_max:2]  # (H, n_max // 2) spans
-    ok = np.isfinite(xb)
-    # Cell i is inside when xa <= i + 0.5 < xb: +1 at the first cell, -1 after the last.
-    start = np.clip(np.ceil(xa[ok] - 0.5), 0, W).astype(np.int64)
-    stop = np.clip(np.ceil(xb[ok] - 0.5), 0, W).astype(np.int64)
-    base = np.nonzero(ok)[0] * (W + 1)
-    n = H * (W + 1)
-    marks = np.bincount(base + start, minlength=n) - np.bincount(base + stop, minlength=n)
-    out = marks.reshape(H, W + 1)
-    return np.cumsum(out[:, :W], axis=1).astype(np.float32)
+    edge = np.repeat(np.arange(len(n)), n)
+    first = np.cumsum(n) - n  # index of each edge's first crossing
+    row = r_lo[edge] + (np.arange(total) - first[edge])
+    yc = row + 0.5
+    ya, xa = y0[edge], x0[edge]
+    xc = xa + (yc - ya) * ((x1[edge] - xa) / (y1[edge] - ya))
+    col = np.clip(np.ceil(xc - 0.5), 0, W).astype(np.int64)
+    marks = np.bincount(row * (W + 1) + col, minlength=H * (W + 1)).reshape(H, W + 1)
+    return (np.cumsum(marks[:, :W], axis=1) & 1).astype(np.float32)
 
 
 def polygon_coverage(poly_mm: np.ndarray, canvas: Canvas, supersample: int = 4) -> tuple[int, int, np.ndarray] | None:
@@ -106,6 +109,59 @@ def polygon_coverage(poly_mm: np.ndarray, canvas: Canvas, supersample: int = 4) 
     fine = _scanline_fill((uv - np.array([c0, r0], dtype=np.float64)) * S, h * S, w * S)
     alpha = fine.reshape(h, S, w, S).mean(axis=(1, 3), dtype=np.float32)
     return r0, c0, alpha
+
+
+def _coverage_many(polys_mm: np.ndarray, canvas: Canvas, supersample: int) -> list[tuple[int, int, np.ndarray | None]]:
+    """:func:`polygon_coverage` of N polygons (N, M, 2) mm at once -> per polygon (row0, col0,
+    alpha) or (0, 0, None) where it misses the canvas. Same crossings, columns and parities
+    as :func:`_scanline_fill` per polygon (the same float64 expressions element by element),
+    laid out as one flat array of every polygon's fine grid (rows of width w S + 1)."""
+    uv = canvas.mm_to_px(polys_mm)  # (N, M, 2)
+    if not np.all(np.isfinite(uv)):
+        raise ValueError("footprint polygon has non-finite vertices")
+    n_px, S = canvas.px, int(supersample)
+    c0 = np.maximum(np.floor(uv[..., 0].min(axis=1)).astype(np.int64), 0)
+    c1 = np.minimum(np.ceil(uv[..., 0].max(axis=1)).astype(np.int64), n_px)
+    r0 = np.maximum(np.floor(uv[..., 1].min(axis=1)).astype(np.int64), 0)
+    r1 = np.minimum(np.ceil(uv[..., 1].max(axis=1)).astype(np.int64), n_px)
+    hit = (c1 > c0) & (r1 > r0)
+    out: list[tuple[int, int, np.ndarray | None]] = [(0, 0, None)] * len(uv)
+    idx = np.flatnonzero(hit)
+    if idx.size == 0:
+        return out
+    h, w = (r1 - r0)[idx], (c1 - c0)[idx]
+    Hf, Wf1 = h * S, w * S + 1  # fine rows, fine row width (one spill column)
+    size = Hf * Wf1
+    base = np.cumsum(size) - size
+    q = (uv[idx] - np.stack([c0[idx], r0[idx]], axis=-1)[:, None, :].astype(np.float64)) * S  # (n, M, 2)
+    x0, y0 = q[..., 0], q[..., 1]
+    x1, y1 = np.concatenate([x0[:, 1:], x0[:, :1]], axis=1), np.concatenate([y0[:, 1:], y0[:, :1]], axis=1)
+    Hcol = Hf[:, None]
+    r_lo = np.clip(np.ceil(np.minimum(y0, y1) - 0.5), 0, Hcol).astype(np.int64).ravel()
+    r_hi = np.clip(np.ceil(np.maximum(y0, y1) - 0.5), 0, Hcol).astype(np.int64).ravel()
+    cnt = np.maximum(r_hi - r_lo, 0)
+    total = int(cnt.sum())
+    M = uv.shape[1]
+    parity = np.zeros(int(size.sum()), dtype=np.uint8)
+    if total:
+        edge = np.repeat(np.arange(cnt.size), cnt)
+        first = np.cumsum(cnt) - cnt
+        row = r_lo[edge] + (np.arange(total) - first[edge])
+        poly = edge // M
+        yc = row + 0.5
+        ya, xa = y0.ravel()[edge], x0.ravel()[edge]
+        xc = xa + (yc - ya) * ((x1.ravel()[edge] - xa) / (y1.ravel()[edge] - ya))
+        col = np.clip(np.ceil(xc - 0.5), 0, (Wf1 - 1)[poly]).astype(np.int64)
+        marks = np.bincount(base[poly] + row * Wf1[poly] + col, minlength=int(size.sum()))
+        # Every fine row holds an even number of crossings, so the running parity restarts at 0
+        # at each row and each polygon: one cumulative sum serves them all.
+        parity = (np.cumsum(marks) & 1).astype(np.uint8)
+    for j, i in enumerate(idx):
+        hj, wj = int(h[j]), int(w[j])
+        fine = parity[base[j] : base[j] + size[j]].reshape(hj * S, wj * S + 1)[:, : wj * S]
+        alpha = fine.reshape(hj, S, wj, S).sum(axis=(1, 3), dtype=np.float32) / np.float32(S * S)
+        out[i] = (int(r0[i]), int(c0[i]), alpha)
+    return out
 
 
 class InkAccumulator:
@@ -133,6 +189,38 @@ class InkAccumulator:
         if exposure != 1.0:
             keep = np.power(keep, np.float32(exposure), dtype=np.float32)
         self._paper[r0 : r0 + h, c0 : c0 + w] *= keep
+
+    def add_many(self, polys_mm: np.ndarray, exposures: np.ndarray | None = None, max_cells: int = 1 << 18) -> None:
+        """Deposit N footprint polygons (N, M, 2) in mm, gate 1, with ``exposures`` (N,) >= 0
+        (default 1): the same image, bit for bit, as N calls of :meth:`add` in order.
+
+        The scanline crossings of a chunk of polygons are found in one pass over all their
+        edges (:func:`_coverage_many`); only the box sum and the product stay per polygon.
+        """
+        polys = np.asarray(polys_mm, dtype=np.float64)
+        if polys.ndim != 3 or polys.shape[-1] != 2:
+            raise ValueError(f"polygons must have shape (N, M, 2) in mm, got {polys.shape}")
+        N = len(polys)
+        e = np.ones(N) if exposures is None else np.asarray(exposures, dtype=np.float64)
+        if e.shape != (N,) or not np.all(e >= 0.0):
+            raise ValueError(f"exposures must be (N,) = ({N},) values >= 0, got shape {e.shape}")
+        # Chunks of about ``max_cells`` fine cells keep the flat arrays in cache.
+        uv = self.canvas.mm_to_px(polys) if N else np.zeros((0, 1, 2))
+        span = (np.ceil(uv.max(axis=1)) - np.floor(uv.min(axis=1)) + 1).clip(1, self.canvas.px + 1) if N else np.zeros((0, 2))
+        cells = np.nan_to_num(span[:, 0] * span[:, 1]) * self.supersample**2
+        a = 0
+        while a < N:
+            b = a + 1 + int(np.searchsorted(np.cumsum(cells[a + 1 :]), max_cells - cells[a], side="right"))
+            b = min(b, N)
+            for (r0, c0, alpha), ex in zip(_coverage_many(polys[a:b], self.canvas, self.supersample), e[a:b]):
+                if alpha is None:
+                    continue
+                h, w = alpha.shape
+                keep = np.float32(1.0) - np.float32(1.0) * alpha
+                if ex != 1.0:
+                    keep = np.power(keep, np.float32(ex), dtype=np.float32)
+                self._paper[r0 : r0 + h, c0 : c0 + w] *= keep
+            a = b
 
     def image(self) -> np.ndarray:
         """Ink coverage float32 (H, W) in [0, 1], 1 = ink."""

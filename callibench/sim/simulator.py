@@ -154,42 +154,58 @@ def _to_level_major(a: np.ndarray, Nh: int, P: int) -> np.ndarray:
 
 
 class _FoldPoses:
-    """The pose-only quantities of the contact folding, computed for chunks of frames at
-    once (the per-frame loop keeps only what depends on the state: chi_t, w_t, d_k).
+    """The pose-only quantities of the contact folding, computed once per distinct handle
+    rotation among the frames that fold (one for the /s protocol's vertical brush), in chunks;
+    the per-frame loop keeps only what depends on the state (chi_t, w_t, d_k).
 
-    Per element the same float32 expressions as the reference loop, so results are identical.
     ell (B, T, P): penetration length of each level's axial reference, mm; ramp (B, T, P): its
-    spreading ramp; ``at(t)`` gives the frame's in-plane radial offsets rx, ry (B, N_h), their
-    directions folded with the handle axis dax, day (B, N_h) and the axial blend terms.
+    spreading ramp; ``at(t)`` gives the frame's in-plane radial offsets rxy (B, 2 N_h: all x,
+    then all y), d_k^axis daxy (B, 2 N_h), the axial blend (B, 1) and axial u_xy (B, 2 N_h).
     """
 
     CHUNK = 256
 
-    def __init__(self, prm: BrushParams, Rf: np.ndarray, a_z_all: np.ndarray, roots: np.ndarray) -> None:
+    def __init__(self, prm: BrushParams, Rf: np.ndarray, a_z_all: np.ndarray, roots: np.ndarray,
+                 pen_frames: np.ndarray) -> None:
         f32 = np.float32
-        self.prm, self.Rf, self.roots = prm, Rf, roots
+        self.prm, self.roots = prm, roots
         self.sin_par = f32(np.sin(prm.parallel_angle))
         # Penetration length ell_k = |a_k - c_k| = depth / u_z along the axis. Near a parallel
         # axis c_k runs away, so u_z is floored at sin(parallel_angle).
         uz_safe = np.maximum(Rf[:, :, 2, 2], f32(np.sin(prm.parallel_angle)))
         self.ell = np.maximum(-a_z_all, 0.0) / uz_safe[:, :, None]
         self.ramp = np.clip(self.ell / f32(prm.spread_ramp_mm), 0.0, 1.0)
+        # Distinct rotations (all batch members at once) of the folding frames, in order of use.
+        B, T = Rf.shape[:2]
+        keys = np.ascontiguousarray(Rf[:, pen_frames].transpose(1, 0, 2, 3).reshape(len(pen_frames), B * 9))
+        if len(pen_frames):
+            uniq, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+            order = np.argsort(first)
+            rank = np.empty_like(order)
+            rank[order] = np.arange(len(order))
+            self.rots = Rf[:, pen_frames[first[order]]]  # (B, U, 3, 3)
+            self.row = np.full(T, -1, dtype=np.int64)
+            self.row[pen_frames] = rank[inv.reshape(-1)]
+        else:
+            self.rots = Rf[:, :0]
+            self.row = np.full(T, -1, dtype=np.int64)
         self._c0 = -1
         self._chunk: dict[str, np.ndarray] = {}
 
     def at(self, t: int) -> dict[str, np.ndarray]:
-        c0 = (t // self.CHUNK) * self.CHUNK
+        r = int(self.row[t])
+        c0 = (r // self.CHUNK) * self.CHUNK
         if c0 != self._c0:
-            self._c0, self._chunk = c0, self._compute(c0, min(c0 + self.CHUNK, self.Rf.shape[1]))
-        i = t - c0
+            self._c0, self._chunk = c0, self._compute(c0, min(c0 + self.CHUNK, self.rots.shape[1]))
+        i = r - c0
         return {k: v[:, i] for k, v in self._chunk.items()}
 
-    def _compute(self, t0: int, t1: int) -> dict[str, np.ndarray]:
+    def _compute(self, r0: int, r1: int) -> dict[str, np.ndarray]:
         f32, prm = np.float32, self.prm
-        Rt = self.Rf[:, t0:t1]  # (B, n, 3, 3)
+        Rt = self.rots[:, r0:r1]  # (B, n, 3, 3)
         u = Rt[..., :, 2]  # handle axis (B, n, 3), +z up the handle
         # In-plane radial offsets of the bristles, P_par R_t r_h, (B, n, Nh) each.
-        rr = np.stack([np.matmul(Rt[:, i], self.roots) for i in range(Rt.shape[1])], axis=1)  # (B, n, 3, Nh)
+        rr = np.matmul(Rt, self.roots)  # (B, n, 3, Nh)
         rx, ry = rr[:, :, 0], rr[:, :, 1]
         rn = np.sqrt(rx * rx + ry * ry)
         ok = rn > 1e-9
@@ -201,8 +217,10 @@ class _FoldPoses:
         # Orthogonal projection (axis within parallel_angle of the paper) keeps a_k's xy (offset
         # 0); between one and two times that angle the two blend linearly.
         axial = np.clip((u[..., 2:3] - self.sin_par) / self.sin_par, 0.0, 1.0).astype(f32)  # (B, n, 1)
-        return {"rx": rx, "ry": ry, "dax": dax, "day": day, "axial": axial,
-                "ux": (axial * u[..., 0:1])[..., None], "uy": (axial * u[..., 1:2])[..., None]}
+        Nh = rx.shape[-1]
+        uxy = np.concatenate([np.repeat(axial * u[..., 0:1], Nh, -1), np.repeat(axial * u[..., 1:2], Nh, -1)], axis=-1)
+        return {"rxy": np.concatenate([rx, ry], axis=-1), "daxy": np.concatenate([dax, day], axis=-1),
+                "axial": axial, "uxy": uxy}
 
 
 def _run_particles(
@@ -253,7 +271,7 @@ def _run_particles(
     a_z_all = pf[:, :, 2:3] + one_minus_kappa_L[None, None, :] * Rf[:, :, 2, 2][:, :, None]
     pen_all = a_z_all < 0.0
     pen_all[:, :, :nk] = False
-    fold = _FoldPoses(prm, Rf, a_z_all, roots)
+    fold = _FoldPoses(prm, Rf, a_z_all, roots, np.flatnonzero(pen_all.any(axis=(0, 2))))
     air = AirModel(geo, pos, R, pen_all.any(axis=-1)) if cheap_air else None
     if air is not None and not air.enabled:
         air = None
@@ -347,23 +365,28 @@ def _run_particles(
         if any_pen:
             k0 = int(np.argmax(pen.any(axis=0)))
             fp = fold.at(t)
-            w = np.clip(chi_pred / W_SATURATION, 0.0, 1.0).astype(f32)  # (B,)
-            dax, day = fp["dax"], fp["day"]
-            # eq. (2): d_k = (w_t d_k^axis - (1 - w_t) v_hat) / |...|.
-            vx, vy = vhat[:, t, 0:1].astype(f32), vhat[:, t, 1:2].astype(f32)
-            dx, dy = unit2(w[:, None] * dax - (1 - w[:, None]) * vx, w[:, None] * day - (1 - w[:, None]) * vy, dax, day)
-            axial = fp["axial"]
-            ellk = fold.ell[:, t, k0:, None]  # (B, K, 1)
+            w = np.clip(chi_pred / W_SATURATION, 0.0, 1.0).astype(f32)[:, None]  # (B, 1)
+            # eq. (2): d_k = (w_t d_k^axis - (1 - w_t) v_hat) / |...|, x and y side by side (B, 2 Nh).
+            vxy = np.repeat(vhat[:, t].astype(f32), Nh, axis=-1)
+            g = w * fp["daxy"] - (1 - w) * vxy
+            n = np.hypot(g[:, :Nh], g[:, Nh:])
+            if n.min() > 1e-6:
+                g /= np.concatenate([n, n], axis=-1)
+            else:  # the two directions cancel: fall back on d_k^axis
+                ok = np.concatenate([n, n], axis=-1) > 1e-6
+                g = np.where(ok, g / np.where(ok, np.concatenate([n, n], axis=-1), 1.0), fp["daxy"])
+            # Pi_cf's folded target inside eq. (3) adds s_k (q_k - p_tgt) to the step-3 result:
+            # s_k ell_k (axial u_xy + axial d_k) + s_k (g_k - 1) beta_k r_xy, i.e. per level the
+            # two coefficients (s_k ell_k, s_k spread beta_k) times the two rows (B, 2, 2 Nh).
+            sk = gain32[k0:]
+            ell = fold.ell[:, t, k0:]  # (B, K)
             # Radial spreading grows with chi_t, ramped in over spread_ramp_mm of fold length.
             spread = (f32(prm.spreading) * chi_pred.astype(f32))[:, None] * fold.ramp[:, t, k0:]
-            sb = (spread * beta[None, k0:])[:, :, None]  # (B, K, 1): (g_k - 1) beta_k
-            adx = (axial * dx)[:, None, :]  # (B, 1, Nh)
-            ady = (axial * dy)[:, None, :]
-            sk = gain32[None, k0:, None]
-            # Pi_cf's folded target inside eq. (3): the step-3 result plus s_k (q_k - p_tgt), the
-            # same per-element expression as the reference, laid out (B, K, Nh).
-            xl[:, 0, k0:] += (ellk * (fp["ux"] + adx) + sb * fp["rx"][:, None, :]) * sk
-            xl[:, 1, k0:] += (ellk * (fp["uy"] + ady) + sb * fp["ry"][:, None, :]) * sk
+            coef = np.stack([sk * ell, sk * (spread * beta[k0:])], axis=-1)  # (B, K, 2)
+            rows = np.stack([g * fp["axial"] + fp["uxy"], fp["rxy"]], axis=1)  # (B, 2, 2 Nh)
+            off = np.matmul(coef, rows)  # (B, K, 2 Nh)
+            xl[:, 0, k0:] += off[:, :, :Nh]
+            xl[:, 1, k0:] += off[:, :, Nh:]
             zl[:, k0:][pen[:, k0:]] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
@@ -489,15 +512,17 @@ def simulate_batch(
         contours = np.full((Tb, N_POINTS, 2), np.nan)
         acc = InkAccumulator(canvas)
         exposure = frame_exposure(tr.t)
-        t_sec = t_ink = 0.0
+        t0 = time.perf_counter()
         for t in np.flatnonzero(has):
-            t0 = time.perf_counter()
             contours[t] = footprint_contour(contact_xy[b][t], params)
-            t1 = time.perf_counter()
-            if ink:
-                acc.add(contours[t], exposure=float(exposure[t]))
-            t_sec += t1 - t0
-            t_ink += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        if ink:
+            if engine == "reference":
+                for t in np.flatnonzero(has):
+                    acc.add(contours[t], exposure=float(exposure[t]))
+            else:  # the same image bit for bit, the scanlines of many frames at once
+                acc.add_many(contours[has], exposure[has])
+        t_sec, t_ink = t1 - t0, time.perf_counter() - t1
         states = ContactStates.empty(Tb)
         if np.any(has):
             mu, sigma, F = encode_canonical(contours[has])
