@@ -163,3 +163,27 @@ def test_csv_round_trip(card: ScaleCard) -> None:
     for cond, per in card.stats.items():
         for m, st in per.items():
             assert got[(cond, m)] == st[0]
+
+
+def test_committed_split_cards_check_the_content_hash(tmp_path) -> None:
+    from callibench.errors import CliError
+    from callibench.eval.scale import build_cards, committed_splits, run_scale_command, write_scale
+    from callibench.eval.splits import demo_data_root, load_split
+
+    good = load_split("collected", demo_data_root()).content_hash
+    rows = [{"dataset": "callibench-demo", "split": "collected", "dataset_hash": good, "sample_id": str(i)}
+            for i in range(3)]
+    rows += [{"dataset": "callibench-demo", "split": "collected", "dataset_hash": "0" * 16},
+             {"dataset": "callitraj-other", "split": "collected", "dataset_hash": "x"}]
+    assert len(committed_splits(rows)) == 3
+    cards, problems = build_cards(rows, n_boot=50, log=lambda m: None)
+    assert [c.split for c in cards] == ["callibench-demo/collected"] and cards[0].n == len(load_split(
+        "collected", demo_data_root()).ids)
+    assert len(problems) == 2
+    assert any("0000000000000000" in p and good in p for p in problems)
+    assert any("--scale-root callitraj-other=PATH" in p for p in problems)
+    md, cs = write_scale(cards, tmp_path, problems)
+    text = md.read_text()
+    assert "Not on this card" in text and "## callibench-demo/collected" in text and cs.read_text().count("\n") > 50
+    with pytest.raises(CliError, match="DATASET=PATH"):
+        run_scale_command(rows, tmp_path, ["nopath"])

@@ -376,6 +376,9 @@ removed` leaves out the stroke of median area where strokes are known (the synth
 set, filled stroke by stroke; n/a elsewhere: font glyphs and simulated ink carry no stroke
 segmentation); `other character` scores the next sample's reference. The "moves" lines give, per
 metric, the fraction of the way from the reference's value to the blank prediction's.
+`boundary_f` (2 px tolerance) cannot see an edge moved by 2 px or less, and along the shift
+ladder it can rise again once the shift nears the stroke width (a shifted edge then lands on
+the other edge of the same stroke); each card says where its ladder is not monotone.
 Rebuilt by `callibench leaderboard --scale` (callibench/eval/scale.py).
 """
 
