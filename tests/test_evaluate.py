@@ -32,8 +32,8 @@ TINY = BrushParams(n_bristles=48, n_particles=10, n_kinematic=2)
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return write_demo_root(tmp_path_factory.mktemp("demo"))
+def root(demo_root):
+    return demo_root
 
 
 def _strip(rows):
@@ -189,6 +189,16 @@ def test_failures_are_recorded_the_run_goes_on_and_the_leaderboard_counts_them(r
     md = render_tables(list(summ.values()), "md")
     assert "| bad/m | 5 (5) |" in md and "| bad6/s | 3 of 5 (3) |" in md  # counted, never dropped
     assert check_results([tmp_path / "b.jsonl"], check_names=False)[0] == []  # failures are valid rows
+
+
+def test_a_font_split_of_a_tiny_script_set_evaluates_and_checks(make_script_set, tmp_path):
+    data = make_script_set("regular", n=3)
+    src = load_split("regular", data)
+    assert len(src) == 3 and src.dataset == "fonts" and not src.synthetic
+    out = tmp_path / result_filename("skeleton", src.dataset, src.split, ProtocolM(), None)
+    rows = evaluate(get_method("skeleton"), src, ProtocolM(), out, progress=False)
+    assert len(rows) == 3 and all(r["failure"] is None and r["metrics"]["cldice"] > 0.5 for r in rows)
+    assert check_results([out])[0] == []
 
 
 def test_rows_carry_versions_hashes_and_coverage(root, tmp_path):
