@@ -95,9 +95,15 @@ def differences(old: dict[str, Any], new: dict[str, Any], tol: float) -> list[st
             continue
         if k == "metric_versions":
             b = {m: v for m, v in (b or {}).items() if m not in added}
-        if k == "robot":
-            a = {f: v for f, v in (a or {}).items() if f != "wall_time_s"}  # wall-clock, like timings
-            b = {f: v for f, v in (b or {}).items() if f != "wall_time_s"}
+        if k == "robot":  # numbers within tol, like the metrics; wall-clock time ignored, like timings
+            a, b = dict(a or {}), dict(b or {})
+            for f in sorted(set(a) | set(b)):
+                va, vb = a.pop(f, None), b.pop(f, None)
+                if f == "wall_time_s":
+                    continue
+                num = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (va, vb))
+                if (num and not math.isclose(va, vb, rel_tol=0.0, abs_tol=tol)) or (not num and va != vb):
+                    out.append(f"robot.{f}: {va!r} -> {vb!r}")
         if json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
             out.append(f"{k}: {json.dumps(a, sort_keys=True)[:120]} -> {json.dumps(b, sort_keys=True)[:120]}")
     return out
