@@ -98,6 +98,26 @@ def main(argv: list[str] | None = None) -> int:
     row("cldice", img, lambda: METRICS["cldice"](pred_im, ref_im),
         "2x skimage skeletonize (its floor)",
         lambda: (skeletonize(pred_im >= 0.5), skeletonize(ref_im >= 0.5)))
+    # The extras against the tests' other-library paths: DAVIS through skimage (find_boundaries,
+    # dilation by a disc) and the width profile through OpenCV's exact distance transform.
+    from skimage.morphology import dilation, disk
+    from skimage.segmentation import find_boundaries
+    import cv2
+
+    def davis_skimage() -> object:
+        bp = find_boundaries(pred_im >= 0.5, mode="inner")
+        br = find_boundaries(ref_im >= 0.5, mode="inner")
+        return (bp & dilation(br, disk(2))).sum(), (br & dilation(bp, disk(2))).sum()
+
+    def width_cv() -> object:
+        w = [cv2.distanceTransform((m >= 0.5).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+             for m in (pred_im, ref_im)]
+        return w, skeletonize(ref_im >= 0.5)
+
+    row("boundary_f", img, lambda: METRICS["boundary_f"](pred_im, ref_im),
+        "skimage find_boundaries + dilation(disk 2)", davis_skimage)
+    row("width_profile", img, lambda: METRICS["width_profile"](pred_im, ref_im),
+        "OpenCV distanceTransform x2 + skeletonize", width_cv)
     if "enc" in METRICS:
         # Enc's floor is the ViT forward pass on the two 64 x 64 downsized images.
         from callibench.metrics.enc import embed

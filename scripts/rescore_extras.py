@@ -2,11 +2,14 @@
 
 Usage::
 
-    .venv/bin/python scripts/rescore_extras.py RESULTS.jsonl [...] [--root DATASET=PATH ...] [--dry-run]
+    .venv/bin/python scripts/rescore_extras.py RESULTS.jsonl [...] [--predictions-from DIR ...]
+        [--root DATASET=PATH ...] [--dry-run]
 
 No method is rerun. Each row's saved prediction file (``row["prediction"]``, beside the
-results file) holds its render under the row's protocol (``render``, uint8 coverage x 255)
-and, for /m, /s and forward rows, the reference ink (``input``, the same encoding). Robot
+results file, or under a ``--predictions-from DIR``: committed lines keep only a subset of
+their prediction files, the rest travel in ``callibench leaderboard --pack`` archives; a row's
+``prediction_sha256``, where recorded, must match) holds its render under the row's protocol
+(``render``, uint8 coverage x 255) and, for /m, /s and forward rows, the reference ink (``input``, the same encoding). Robot
 rows save the executed render without the reference; their reference is read from the split
 (``--root DATASET=PATH`` for a CalliTraj root; the font sets and the demo root need none). Both extras
 binarize at 0.5, which 8-bit rounding never crosses, so the values are those the run would
@@ -46,8 +49,9 @@ class RescoreError(Exception):
 class References:
     """Reference images of the rows' splits, for rows whose prediction file has no ``input``."""
 
-    def __init__(self, roots: dict[str, str]) -> None:
+    def __init__(self, roots: dict[str, str], predictions_from: list[Path] | None = None) -> None:
         self.roots = roots
+        self.predictions_from = list(predictions_from or [])
         self._splits: dict[tuple[str, str], Any] = {}
 
     def get(self, row: dict[str, Any], where: str) -> tuple[np.ndarray, Canvas]:
@@ -81,6 +85,22 @@ def _u8(z: Any, key: str) -> np.ndarray | None:
     return z[key].astype(np.float32) / 255.0 if key in z.files else None
 
 
+def _find_prediction(row: dict[str, Any], folders: list[Path], where: str) -> Path:
+    """The row's saved prediction: beside the results file, else in a ``--predictions-from``
+    folder; where the row records ``prediction_sha256`` the file's arrays must match it."""
+    from callibench.eval.predictions import prediction_sha256
+
+    want = row.get("prediction_sha256")
+    for d in folders:
+        pf = d / row["prediction"]
+        if pf.is_file() and (want is None or prediction_sha256(pf) == want):
+            return pf
+    raise RescoreError(f"{where}: saved prediction {row['prediction']}"
+                       f"{' with sha256 ' + want if want else ''} is in none of {', '.join(map(str, folders))}; "
+                       "pass --predictions-from DIR (an unpacked `callibench leaderboard --pack` archive, "
+                       "or the results folder of a commit that has them) or rerun this line")
+
+
 def rescore_row(row: dict[str, Any], base: Path, refs: References, where: str) -> bool:
     """Add the extras to one row in place; False when it already had them (unchanged)."""
     versions = row.get("metric_versions") or {}
@@ -89,10 +109,7 @@ def rescore_row(row: dict[str, Any], base: Path, refs: References, where: str) -
         return False
     values: dict[str, float | None] = {n: None for n in EXTRAS}
     if row.get("prediction") is not None:
-        pf = base / row["prediction"]
-        if not pf.is_file():
-            raise RescoreError(f"{where}: saved prediction {row['prediction']} is missing; restore it "
-                               "(callibench leaderboard --pack archives) or rerun this line")
+        pf = _find_prediction(row, [base, *refs.predictions_from], where)
         with np.load(pf, allow_pickle=False) as z:
             render, ref = _u8(z, "render"), _u8(z, "input")
         if render is not None:
@@ -144,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("results", nargs="+", type=Path, help="JSONL results files")
     ap.add_argument("--root", action="append", default=[], metavar="DATASET=PATH",
                     help="CalliTraj root of a dataset, for rows whose prediction file has no reference image")
+    ap.add_argument("--predictions-from", action="append", default=[], type=Path, metavar="DIR",
+                    help="also look for prediction files here (rows name them relative to a results folder): "
+                         "an unpacked `callibench leaderboard --pack` archive, for rows whose file is not committed")
     ap.add_argument("--dry-run", action="store_true", help="score and report, write nothing")
     a = ap.parse_args(argv)
     roots = {}
@@ -153,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"--root {spec!r}: expected DATASET=PATH, e.g. --root callibench-demo=/data/demo", file=sys.stderr)
             return 2
         roots[name] = p
-    refs, status = References(roots), 0
+    refs, status = References(roots, a.predictions_from), 0
     for p in a.results:
         try:
             c = rescore_file(p, refs, dry_run=a.dry_run)

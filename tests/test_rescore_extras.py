@@ -79,7 +79,7 @@ def test_dry_run_writes_nothing(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("damage, match", [
-    ("missing", "saved prediction .* is missing"),
+    ("missing", "saved prediction .* is in none of"),
     ("iou", "they are not the scored pair"),
     ("truncated", "no newline"),
 ])
@@ -106,3 +106,27 @@ def test_refuses_and_leaves_the_file(tmp_path: Path, capsys, damage: str, match:
 def test_bad_root_argument(capsys) -> None:
     assert rescore.main(["x.jsonl", "--root", "nopath"]) == 2
     assert "DATASET=PATH" in capsys.readouterr().err
+
+
+def test_predictions_from_another_folder_checked_by_hash(tmp_path: Path, capsys) -> None:
+    from callibench.eval.predictions import prediction_sha256
+
+    f, pairs = _write(tmp_path)
+    pdir = tmp_path / "m__x__s__m.predictions"
+    lines = [json.loads(x) for x in f.read_text().splitlines()]
+    for r in lines[:-1]:
+        r["prediction_sha256"] = prediction_sha256(tmp_path / r["prediction"])
+    f.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in lines))
+    elsewhere = tmp_path / "pack"
+    pdir.rename(tmp_path / "moved")
+    (elsewhere / pdir.name).parent.mkdir()
+    (tmp_path / "moved").rename(elsewhere / pdir.name)
+    # A stale copy with the same name beside the results file is skipped by its hash.
+    pdir.mkdir()
+    np.savez_compressed(pdir / "s0.npz", render=np.zeros((256, 256), np.uint8), input=np.zeros((256, 256), np.uint8))
+    before = f.read_bytes()
+    assert rescore.main([str(f)]) == 2 and "--predictions-from" in capsys.readouterr().err
+    assert f.read_bytes() == before
+    assert rescore.main([str(f), "--predictions-from", str(elsewhere)]) == 0
+    rows = [json.loads(x) for x in f.read_text().splitlines()]
+    assert [r["metrics"]["boundary_f"] for r in rows[:-1]] == [boundary_f(p, q) for p, q in pairs]
