@@ -67,6 +67,7 @@ BUILTIN_METHODS: dict[str, str] = {
 # Methods in baselines/<family>/method.py: registry name -> "<family>:<Class>" (one line each).
 BASELINES: dict[str, str] = {
     "skeleton": "skeleton:SkeletonMethod",
+    "callirewrite": "callirewrite:CalliRewriteMethod",
 }
 BASELINES_PACKAGE = "callibench.baselines"  # where baselines/ is installed (setup.py)
 

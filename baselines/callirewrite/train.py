@@ -1,7 +1,7 @@
 """Train CalliRewrite's refinement policy: stable-baselines3 SAC on the droplet environment.
 
-    python -m callibench.baselines.callirewrite.train --steps 60000 --max-minutes 40 \
-        --out baselines/callirewrite/policy.zip --log /tmp/callirewrite_train.log
+    python -m callibench.baselines.callirewrite.train --steps 200000 --max-minutes 40 \
+        --chars 300 --held-out 60 --seed 0 --log /tmp/callirewrite_train.log
 
 Episodes are font strokes (hanzi-writer-data) of characters drawn, seeded, from the stroke data
 minus every script test set's characters (``fontdata.test_characters()``), on a 128 px canvas
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from callibench.atomic import atomic_write_text
 from callibench.canvas import Canvas
 
 from .env import DropletEnv, StrokeTask, tasks_from_font_strokes
@@ -39,7 +40,10 @@ def character_pools(n_train: int, n_held_out: int, seed: int = 0, data: str | No
     """(held_out, train) characters: a seeded draw from the stroke data minus every test character."""
     from callibench.data.fontdata import stroke_data_chars, test_characters
 
-    banned = set(test_characters(data=data)) if data else set(test_characters())
+    banned = test_characters(data)
+    if not banned:  # no built test sets: refuse rather than risk training on a test character
+        raise RuntimeError("no script test sets found, so the test characters are unknown; run "
+                           "`callibench data prepare` before drawing CalliRewrite's training characters")
     pool = [c for c in stroke_data_chars(data) if c not in banned]
     rng = np.random.default_rng(seed)
     pick = [pool[i] for i in rng.permutation(len(pool))[: n_train + n_held_out]]
@@ -75,8 +79,11 @@ def train(
     held_out: int,
     seed: int,
     log: Path,
+    export: Path | None = None,
 ) -> dict:
-    """Train SAC and save the policy zip to ``out`` (atomically). Returns the run's summary."""
+    """Train SAC and save the SB3 zip to ``out`` (atomically); with ``export``, write the actor
+    there as safetensors (:func:`.policy.export_policy`) with its reference batch and the run's
+    summary beside it. Returns the run's summary."""
     import torch
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
@@ -128,7 +135,13 @@ def train(
                     "train_freq": 2, "gradient_steps": 1},
     }
     say("done " + json.dumps(summary))
-    out.with_name("train_summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if export is not None:
+        from .policy import export_policy
+
+        export_policy(out, export, export.with_name("policy_reference.safetensors"),
+                      extra={"steps": summary["steps"], "seed": seed, "wall_s": summary["wall_s"]})
+        atomic_write_text(export.with_name("train_summary.json"), json.dumps(summary, indent=2) + "\n")
+        say(f"exported the actor to {export}")
     logf.close()
     return summary
 
@@ -141,7 +154,9 @@ def _save(model, out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path(__file__).with_name("policy.zip"))
+    ap.add_argument("--out", type=Path, default=Path("/tmp/callirewrite_sac.zip"), help="full SB3 SAC zip (not committed)")
+    ap.add_argument("--export", type=Path, default=Path(__file__).with_name("policy.safetensors"),
+                    help="the small actor file the method loads")
     ap.add_argument("--steps", type=int, default=60_000)
     ap.add_argument("--max-minutes", type=float, default=40.0)
     ap.add_argument("--chars", type=int, default=400, help="training characters")
@@ -149,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--log", type=Path, default=Path("/tmp/callirewrite_train.log"))
     a = ap.parse_args(argv)
-    train(a.out, steps=a.steps, max_minutes=a.max_minutes, n_chars=a.chars, held_out=a.held_out, seed=a.seed, log=a.log)
+    train(a.out, steps=a.steps, max_minutes=a.max_minutes, n_chars=a.chars, held_out=a.held_out, seed=a.seed,
+          log=a.log, export=a.export)
     return 0
 
 
