@@ -6,7 +6,12 @@ Per trajectory (wall time of the batch / batch size), both sides at batch B and 
 * contact states: ``simulate_batch(..., ink=False)`` vs S_psi's forward;
 * states + 256 x 256 ink: ``simulate_batch(..., ink=True)`` vs S_psi + ``render_states``;
 * forward + backward: S_psi + renderer + eq. (6) image loss, backward to the trajectory
-  (positions and quaternions) with the surrogate frozen (the simulator has no backward).
+  (positions and quaternions) with the surrogate frozen (the simulator has no backward), with
+  the renderer of the reference implementation (``RasterSettings(backend="torch")``, the chunked
+  torch renderer this benchmark timed before the native window kernel) and with the default
+  renderer at each training resolution (``--train-px``, default 256 and 128: rendered on
+  :func:`training_canvas` against the target area-averaged to it). ``speedup_fwd_bwd_<px>`` is the
+  reference's time over the default renderer's, at the same batch in the same run.
 
 Trajectories: the train split of ``--data`` (default: a fresh demo root), each resampled
 uniformly in time to the surrogate's rate (120 Hz) and cut to a window of T frames starting
@@ -16,6 +21,7 @@ duration instead); cycled up to B. Ratios are simulator time / surrogate time fr
 run. Threads: ``--threads`` for torch; the simulator runs its own (numpy) code.
 
     .venv/bin/python benchmarks/forward.py --batch 32 --frames 384 [--data ROOT] [--checkpoint DIR] [--threads 1]
+        [--train-px 256 128] [--skip-batch1]
 """
 
 from __future__ import annotations
@@ -62,13 +68,15 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=1, help="repeats of the surrogate timings (best of)")
     ap.add_argument("--data", type=Path, default=None, help="dataset root (default: a fresh demo root)")
+    ap.add_argument("--train-px", type=int, nargs="+", default=[256, 128], help="training resolutions timed (px)")
+    ap.add_argument("--skip-batch1", action="store_true", help="time batch B only (not also batch 1)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
     from callibench.canvas import DEFAULT_CANVAS
     from callibench.data.dataset import CalliTrajDataset
     from callibench.data.demo import write_demo_root
-    from callibench.forward.raster import image_loss, render_states
+    from callibench.forward.raster import RasterSettings, downsample_coverage, image_loss, render_states, training_canvas
     from callibench.forward.surrogate import CONFIGS, ContactSurrogate, load_checkpoint
     from callibench.sim import BrushParams, simulate_batch
 
@@ -100,8 +108,10 @@ def main() -> None:
     o = model(p0, quat_all[:1])
     image_loss(render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas), target[:1])["loss"].backward()
 
+    reference = RasterSettings(backend="torch")
+    targets = {px: downsample_coverage(target, px) for px in args.train_px}
     rows = {}
-    for B in (args.batch, 1):
+    for B in ((args.batch,) if args.skip_batch1 else (args.batch, 1)):
         sl = slice(0, B)
         pos, quat, tgt = pos_all[sl], quat_all[sl], target[sl]
 
@@ -114,28 +124,42 @@ def main() -> None:
                 o = model(pos, quat)
                 render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas)
 
-        def sur_fb():
+        def sur_fb(settings=RasterSettings(), px=canvas.px):
             p = pos.clone().requires_grad_()
             q = quat.clone().requires_grad_()
             o = model(p, q)
-            ink = render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas)
-            image_loss(ink, tgt)["loss"].backward()
+            ink = render_states(o["c"], o["mu"], o["sigma"], o["F"], training_canvas(canvas, px), settings)
+            image_loss(ink, targets[px][sl] if px in targets else downsample_coverage(tgt, px))["loss"].backward()
+
+        def sur_ink_ref():
+            with torch.no_grad():
+                o = model(pos, quat)
+                render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas, reference)
 
         t_sim_states = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=False), 1)
         t_sim_ink = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=True), 1)
         t_s = _timeit(sur_states, args.repeat)
         t_i = _timeit(sur_ink, args.repeat)
-        t_fb = _timeit(sur_fb, args.repeat)
+        t_i_ref = _timeit(sur_ink_ref, args.repeat)
+        t_fb_ref = _timeit(lambda: sur_fb(reference), args.repeat)
+        t_fb = {px: _timeit(lambda: sur_fb(RasterSettings(), px), args.repeat) for px in args.train_px}
         r = {
             "sim_states_s": t_sim_states / B, "sur_states_s": t_s / B, "ratio_states": t_sim_states / t_s,
             "sim_ink_s": t_sim_ink / B, "sur_ink_s": t_i / B, "ratio_ink": t_sim_ink / t_i,
-            "sur_fwd_bwd_s": t_fb / B, "ratio_sim_ink_over_sur_fwd_bwd": t_sim_ink / t_fb,
+            "sur_ink_reference_s": t_i_ref / B, "ratio_ink_reference": t_sim_ink / t_i_ref,
+            "sur_fwd_bwd_reference_s": t_fb_ref / B,
         }
+        for px, t in t_fb.items():
+            r[f"sur_fwd_bwd_{px}_s"] = t / B
+            r[f"speedup_fwd_bwd_{px}"] = t_fb_ref / t
         rows[f"batch{B}"] = r
         print(f"batch {B} x {args.frames} frames, per trajectory (s), torch threads {args.threads}, model {model.config.name}:")
         print(f"  contact states : simulator {r['sim_states_s']:.4f}  surrogate {r['sur_states_s']:.4f}  ratio {r['ratio_states']:.1f}x")
-        print(f"  states + ink   : simulator {r['sim_ink_s']:.4f}  surrogate+renderer {r['sur_ink_s']:.4f}  ratio {r['ratio_ink']:.1f}x")
-        print(f"  fwd + bwd      : surrogate+renderer+loss {r['sur_fwd_bwd_s']:.4f}  (simulator ink / this = {r['ratio_sim_ink_over_sur_fwd_bwd']:.1f}x)")
+        print(f"  states + ink   : simulator {r['sim_ink_s']:.4f}  surrogate+renderer {r['sur_ink_s']:.4f}  ratio {r['ratio_ink']:.1f}x"
+              f"  (reference renderer {r['sur_ink_reference_s']:.4f}, ratio {r['ratio_ink_reference']:.1f}x)")
+        print(f"  fwd + bwd      : surrogate+renderer+loss, reference renderer at {canvas.px} px {r['sur_fwd_bwd_reference_s']:.4f}")
+        for px in t_fb:
+            print(f"                   default renderer at {px} px {r[f'sur_fwd_bwd_{px}_s']:.4f}  speedup {r[f'speedup_fwd_bwd_{px}']:.1f}x")
     print(json.dumps(rows, sort_keys=True))
 
 

@@ -88,3 +88,32 @@ def test_residual_block_shapes_and_steps():
     # Initial steps Delta = softplus(bias) lie in [dt_min, dt_max].
     dt = torch.nn.functional.softplus(blk.mixer.dt_proj.bias.detach())
     assert float(dt.min()) >= 1e-3 - 1e-6 and float(dt.max()) <= 1e-1 + 1e-6
+
+
+@pytest.mark.skipif(not __import__("callibench.forward.mamba", fromlist=["x"]).native_scan_available(),
+                    reason="native scan kernel unavailable (no C++ compiler)")
+def test_native_scan_equals_the_sequential_reference_and_gradchecks():
+    from callibench.forward.mamba import selective_scan, selective_scan_ref
+
+    g = torch.Generator().manual_seed(0)
+    Bt, T, Dm, N = 3, 37, 5, 4  # T not a multiple of the kernel's 16-frame segments
+    u = torch.randn(Bt, T, Dm, generator=g, dtype=torch.float64, requires_grad=True)
+    delta = (torch.rand(Bt, T, Dm, generator=g, dtype=torch.float64) * 0.5 + 0.01).requires_grad_()
+    A = (-torch.rand(Dm, N, generator=g, dtype=torch.float64) * 3 - 0.1).requires_grad_()
+    B = torch.randn(Bt, T, N, generator=g, dtype=torch.float64, requires_grad=True)
+    C = torch.randn(Bt, T, N, generator=g, dtype=torch.float64, requires_grad=True)
+    D = torch.randn(Dm, generator=g, dtype=torch.float64, requires_grad=True)
+    args = (u, delta, A, B, C, D)
+    ref = selective_scan_ref(*args)
+    out = selective_scan(*args, method="native")
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    gr = torch.autograd.grad((ref**2).sum(), args)
+    gn = torch.autograd.grad((out**2).sum(), args)
+    for a, b in zip(gr, gn):
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-10)
+    short = (u[:, :20], delta[:, :20], A, B[:, :20], C[:, :20], D)
+    assert torch.autograd.gradcheck(lambda *x: selective_scan(*x, method="native"), short)
+    # float32 agrees with the float32 chunked scan to rounding.
+    a32 = [x.detach().float() for x in args]
+    torch.testing.assert_close(selective_scan(*a32, method="native"), selective_scan(*a32, method="sequential"),
+                               rtol=1e-4, atol=1e-5)

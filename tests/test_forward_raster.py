@@ -109,8 +109,9 @@ def test_chunked_equals_unchunked():
                        for _ in range(6)] for _ in range(2)])
     gate = torch.tensor(rng.uniform(0.2, 1.0, (2, 6)))
     con = torch.tensor(polys)
-    full = render_contours(con, gate, cv, RasterSettings(full_canvas=True))
-    chunked = render_contours(con, gate, cv, RasterSettings(chunk_elems=3000))
+    # The torch backend's chunking (the native backend has no chunks; it is compared in test_forward_raster_native).
+    full = render_contours(con, gate, cv, RasterSettings(full_canvas=True, backend="torch"))
+    chunked = render_contours(con, gate, cv, RasterSettings(chunk_elems=3000, backend="torch"))
     np.testing.assert_allclose(chunked.numpy(), full.numpy(), atol=2e-5)
     # NaN contours (off-contact frames) are skipped.
     con2 = con.clone()
@@ -125,9 +126,10 @@ def test_gradcheck_rasterizer_and_loss():
     poly = torch.tensor(np.stack([_star(3.0, 3.1, 1.3, n=7, amp=0.2), _star(2.6, 3.4, 1.0, n=7, amp=0.1, phase=1.0)])[None],
                         dtype=torch.float64, requires_grad=True)
     gate = torch.tensor([[0.7, 0.9]], dtype=torch.float64, requires_grad=True)
-    st = RasterSettings(eps_mm=0.4, checkpoint=False)
-    assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st), (poly, gate), atol=1e-6)
-    st_ck = RasterSettings(eps_mm=0.4, checkpoint=True, chunk_elems=200)
+    for backend in ("torch", "auto"):
+        st = RasterSettings(eps_mm=0.4, checkpoint=False, backend=backend)
+        assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st), (poly, gate), atol=1e-6)
+    st_ck = RasterSettings(eps_mm=0.4, checkpoint=True, chunk_elems=200, backend="torch")
     assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st_ck), (poly, gate), atol=1e-6)
     target = torch.zeros(1, 10, 10, dtype=torch.float64)
     target[0, 3:7, 2:8] = 1.0

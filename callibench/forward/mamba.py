@@ -28,7 +28,7 @@ import torch.nn.functional as Fn
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-__all__ = ["selective_scan", "selective_scan_ref", "Mamba", "ResidualMambaBlock"]
+__all__ = ["selective_scan", "selective_scan_ref", "native_scan_available", "Mamba", "ResidualMambaBlock"]
 
 
 def selective_scan_ref(
@@ -90,6 +90,70 @@ def _scan_chunk_sequential(
 
 
 _CHUNK_SCANS = {"sequential": _scan_chunk_sequential, "parallel": _scan_chunk_parallel}
+# Frames between the native scan's stored states (its backward recomputes each segment from one).
+_NATIVE_SEGMENT = 16
+_native_configured = False
+
+
+def _native_lib():
+    """The native scan library (``scan_kernel.cpp``, see :mod:`callibench.forward.native`) or None."""
+    global _native_configured
+    from . import native
+
+    lib = native.load("scan")
+    if lib is not None and not _native_configured:
+        import ctypes
+
+        p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        for suf in ("f32", "f64"):
+            getattr(lib, f"cb_scan_forward_{suf}").argtypes = [p] * 6 + [i64] * 5 + [p, p, i32]
+            getattr(lib, f"cb_scan_backward_{suf}").argtypes = [p] * 6 + [i64] * 5 + [p] * 8 + [i32]
+        _native_configured = True
+    return lib
+
+
+def native_scan_available(x: torch.Tensor | None = None) -> bool:
+    """True when the native scan is built and (given ``x``) applies to it: a CPU float32/float64 tensor."""
+    if x is not None and (x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64)):
+        return False
+    return _native_lib() is not None
+
+
+class _NativeScan(torch.autograd.Function):
+    """The selective scan in C (forward and its adjoint), whole sequences at once, no (Bt, T, Dm, N) tensor."""
+
+    @staticmethod
+    def forward(ctx, u, delta, A, B, C, D):  # type: ignore[override]
+        lib = _native_lib()
+        dt = u.dtype
+        u, delta, A, B, C, D = (x.detach().to(dt).contiguous() for x in (u, delta, A, B, C, D))
+        Bt, T, Dm = u.shape
+        N = A.shape[1]
+        K = _NATIVE_SEGMENT
+        y = torch.empty_like(u)
+        ck = torch.empty(Bt, (T + K - 1) // K + 1, Dm, N, dtype=dt)
+        f = lib.cb_scan_forward_f32 if dt == torch.float32 else lib.cb_scan_forward_f64
+        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(), Bt, T, Dm, N, K,
+          y.data_ptr(), ck.data_ptr(), torch.get_num_threads())
+        ctx.save_for_backward(u, delta, A, B, C, D, ck)
+        return y
+
+    @staticmethod
+    def backward(ctx, gy):  # type: ignore[override]
+        u, delta, A, B, C, D, ck = ctx.saved_tensors
+        lib = _native_lib()
+        gy = gy.contiguous().to(u.dtype)
+        Bt, T, Dm = u.shape
+        N = A.shape[1]
+        gu, gdelta = torch.empty_like(u), torch.empty_like(delta)
+        gB, gC = torch.zeros_like(B), torch.zeros_like(C)
+        gA = torch.zeros(Bt, Dm, N, dtype=u.dtype)
+        gD = torch.zeros(Bt, Dm, dtype=u.dtype)
+        f = lib.cb_scan_backward_f32 if u.dtype == torch.float32 else lib.cb_scan_backward_f64
+        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(), Bt, T, Dm, N,
+          _NATIVE_SEGMENT, ck.data_ptr(), gy.data_ptr(), gu.data_ptr(), gdelta.data_ptr(), gA.data_ptr(), gB.data_ptr(),
+          gC.data_ptr(), gD.data_ptr(), torch.get_num_threads())
+        return gu, gdelta, gA.sum(0), gB, gC, gD.sum(0)
 
 
 def selective_scan(
@@ -111,7 +175,12 @@ def selective_scan(
       the decays exp(delta A) and inputs delta B u are computed for all frames in one
       vectorised step, then the recurrence is one fused multiply-add per frame;
     * ``"parallel"``: a log-depth Hillis-Steele scan inside each chunk (log2(chunk) steps
-      over (Bt, chunk, Dm, N) tensors; more arithmetic, fewer sequential steps; suits GPUs).
+      over (Bt, chunk, Dm, N) tensors; more arithmetic, fewer sequential steps; suits GPUs);
+    * ``"native"``: the recurrence and its adjoint in C (``scan_kernel.cpp``) over whole
+      sequences, parallel over the batch, storing the state only every 16 frames (backward
+      recomputes each 16-frame segment): no (Bt, T, Dm, N) tensor at all, ``chunk`` and
+      ``recompute`` unused; CPU float32/float64 only;
+    * ``"auto"``: "native" where it applies and builds, else "sequential" (:class:`Mamba`'s default).
 
     With ``recompute`` (and gradients enabled) each chunk is recomputed in backward
     (activation checkpointing), so training memory is O(T/chunk x Bt Dm N) for the carried
@@ -119,8 +188,15 @@ def selective_scan(
     Bt T Dm N floats: 0.9 GB for 32 x 384 frames at the paper's d_inner 384, N 16), at the
     cost of a second forward pass.
     """
+    if method == "auto":
+        method = "native" if native_scan_available(u) else "sequential"
+    if method == "native":
+        if not native_scan_available(u):
+            raise RuntimeError("scan method 'native' needs CPU float32/float64 tensors and a C++ compiler: "
+                               f"{__import__('callibench.forward.native', fromlist=['reason']).reason('scan') or f'got {u.device} {u.dtype}'}")
+        return _NativeScan.apply(u, delta, A, B, C, D)
     if method not in _CHUNK_SCANS:
-        raise ValueError(f"scan method must be one of {sorted(_CHUNK_SCANS)}, got {method!r}")
+        raise ValueError(f"scan method must be one of {sorted(_CHUNK_SCANS) + ['auto', 'native']}, got {method!r}")
     fn = _CHUNK_SCANS[method]
     Bt, T, Dm = u.shape
     h = u.new_zeros(Bt, Dm, A.shape[1])
@@ -145,7 +221,7 @@ class Mamba(nn.Module):
         dt_rank: rank of the step projection; None = ceil(d_model / 16).
         dt_min, dt_max: range of the initial steps Delta (log-uniform).
         chunk: scan chunk length, frames.
-        scan: "sequential" or "parallel" (see :func:`selective_scan`).
+        scan: "auto" (default), "native", "sequential" or "parallel" (see :func:`selective_scan`).
         recompute: checkpoint the scan chunks in backward (see :func:`selective_scan`).
     """
 
@@ -159,7 +235,7 @@ class Mamba(nn.Module):
         dt_min: float = 1e-3,
         dt_max: float = 1e-1,
         chunk: int = 32,
-        scan: str = "sequential",
+        scan: str = "auto",
         recompute: bool = False,
     ) -> None:
         super().__init__()

@@ -30,6 +30,16 @@ tensors of the nearest segment (about 15 floats per window pixel: for 384 frames
 instead, keeping only the chunk's inputs and output window (1.4 MB per trajectory).
 Frames whose gate is below ``gate_min`` (default 1e-4) are skipped: their contribution to
 the log-transmittance is at most -log(1 - gate_min) ~ 1e-4 per pixel.
+
+Backends. On CPU the default (``RasterSettings.backend="auto"``) is the native window kernel
+(:mod:`callibench.forward.raster_native`): each frame on exactly its own window (no chunk
+padding), the search, sigmoid and log fused per pixel in C, the backward through the nearest
+segment only and over those window pixels only; about 10x faster than the torch chunks on
+surrogate footprints. The chunked torch implementation below is ``backend="torch"`` (any
+device, and the reference the kernel is tested against: same function up to the chunk padding
+pixels, which carry less than sigmoid(-margin); the same gradient in float64).
+Training resolution: render on :func:`training_canvas` (128 or 256 px of the same cell) and
+compare with the target reduced by :func:`downsample_coverage`.
 """
 
 from __future__ import annotations
@@ -54,7 +64,13 @@ __all__ = [
     "render_states",
     "boundary_weights",
     "image_loss",
+    "TRAIN_RESOLUTIONS",
+    "training_canvas",
+    "downsample_coverage",
 ]
+
+# Resolutions the renderer is trained at: 256 (the canvas) and 128 (4x fewer pixels per footprint).
+TRAIN_RESOLUTIONS = (128, 256)
 
 # Coverage is clamped below 1 before the log so that one saturated frame does not give
 # log(0) = -inf; 1 - 1e-6 leaves I within 1e-6 of 1 where a frame fully covers a pixel.
@@ -78,6 +94,10 @@ class RasterSettings:
         checkpoint: recompute chunks in backward instead of storing their intermediates
             (off by default: :func:`polygon_sdf` already keeps only (n, Q) tensors for
             backward, and recomputing the (n, Q, P) search costs about a second forward).
+        backend: "auto" (default): the native CPU kernel (:mod:`callibench.forward.raster_native`)
+            for CPU tensors where it builds, else "torch"; "native": require it; "torch": the
+            chunked torch implementation (any device; the reference the native kernel is tested
+            against). Both compute the same function and gradient (see the module docstring).
         contour_stride: use every k-th contour point as the polygon (1 = all 128): k times
             fewer segments, but 64 points sample the 16th harmonic at only 4 points per
             period, so chords cut its corners (measured at k = 2 on surrogate footprints:
@@ -92,6 +112,7 @@ class RasterSettings:
     full_canvas: bool = False
     checkpoint: bool = False
     contour_stride: int = 1
+    backend: str = "auto"
 
 
 def _fourier_basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -266,6 +287,21 @@ def render_contours(
             ww, hh = c1 - c0, r1 - r0
         on = (ww > 0) & (hh > 0)
         idx, r0, c0, hh, ww = idx[on], r0[on], c0[on], hh[on], ww[on]
+    if settings.backend not in ("auto", "native", "torch"):
+        raise ValueError(f"RasterSettings.backend must be 'auto', 'native' or 'torch', got {settings.backend!r}")
+    if settings.backend != "torch":
+        from . import raster_native
+
+        usable = dev.type == "cpu" and dt in (torch.float32, torch.float64) and raster_native.available()
+        if settings.backend == "native" and not usable:
+            raise RuntimeError("RasterSettings(backend='native') needs CPU float32/float64 tensors and a C++ compiler "
+                               f"(g++ or c++ on PATH): {raster_native.unavailable_reason() or f'got {dev.type} {dt}'}")
+        if usable:
+            ex_k = ex[idx] if exposure is not None else None
+            total = raster_native.window_logs_total(poly[idx], g[idx], ex_k, idx // T, r0, c0, hh, ww, B, H, W,
+                                                    1.0 / eps_px, _MAX_COVER)
+            return 1.0 - torch.exp(total)
+    with torch.no_grad():
         order = torch.argsort(hh * ww, descending=True)
         idx, r0, c0, hh, ww = idx[order], r0[order], c0[order], hh[order], ww[order]
         Hp, Wp = H + (int(hh.max()) if len(hh) else 0), W + (int(ww.max()) if len(ww) else 0)
@@ -394,3 +430,28 @@ def image_loss(
     bd = per[has].mean() if bool(has.any()) else pred.sum() * 0.0
     loss = bce + dice + 0.25 * l1 + lambda_bd * bd
     return {"loss": loss, "bce": bce, "dice": dice, "l1": l1, "bd": bd}
+
+
+def training_canvas(canvas: Canvas, px: int) -> Canvas:
+    """The same cell as ``canvas`` on ``px`` x ``px`` pixels, for rendering and the loss during training.
+
+    ``px`` must divide ``canvas.px`` (so that targets downsample by whole blocks, see
+    :func:`downsample_coverage`); the default eps (a quarter pixel) follows the training pixel.
+    """
+    if px <= 0 or canvas.px % px:
+        raise ValueError(f"training resolution {px} px must divide the canvas's {canvas.px} px (e.g. one of {TRAIN_RESOLUTIONS})")
+    return Canvas(size_mm=canvas.size_mm, px=px)
+
+
+def downsample_coverage(img: torch.Tensor, px: int) -> torch.Tensor:
+    """Area-average (..., H, W) coverage images to (..., px, px) (H = W a multiple of px): each output pixel
+    is the mean coverage of the block of input pixels it covers, the training target at that resolution."""
+    H, W = img.shape[-2:]
+    if H != W or H % px:
+        raise ValueError(f"downsample_coverage: images must be square with a side that {px} divides, got {H} x {W}")
+    k = H // px
+    if k == 1:
+        return img
+    lead = img.shape[:-2]
+    out = torch.nn.functional.avg_pool2d(img.reshape(-1, 1, H, W), k)
+    return out.reshape(*lead, px, px)

@@ -1,0 +1,76 @@
+"""Build and load the forward model's native CPU kernels (``*_kernel.cpp`` beside this file).
+
+A kernel is compiled on first use with the system C++ compiler (``$CXX``, else ``g++`` or ``c++``;
+flags ``-O3 -march=native -fopenmp``) into ``$XDG_CACHE_HOME/callibench`` (default
+``~/.cache/callibench``), named by a hash of its source and the flags, and loaded with ctypes. The
+shared object is written to a temporary name and renamed, so concurrent first uses are safe. Where
+no compiler works, :func:`load` returns None with the reason from :func:`reason`, and callers fall
+back to their torch implementations; ``CALLIBENCH_NATIVE=0`` forces that fallback.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+__all__ = ["load", "reason", "library_path"]
+
+_FLAGS = ["-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17"]
+# Per-kernel extra flags: the scan has no infinities or NaNs, so -ffast-math (vectorised exp, reassociated
+# sums) is safe there; the rasterizer compares against +inf and keeps IEEE semantics.
+_EXTRA = {"scan": ["-ffast-math"]}
+_loaded: dict[str, ctypes.CDLL | None] = {}
+_reasons: dict[str, str] = {}
+
+
+def library_path(name: str) -> Path:
+    """Where kernel ``name`` (``<name>_kernel.cpp``) is cached, keyed by a hash of source and flags."""
+    src = Path(__file__).with_name(f"{name}_kernel.cpp")
+    key = hashlib.sha256(src.read_bytes() + " ".join(_FLAGS + _EXTRA.get(name, [])).encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "callibench"
+    return cache / f"{name}_kernel-{key}.so"
+
+
+def _build(name: str) -> ctypes.CDLL:
+    src = Path(__file__).with_name(f"{name}_kernel.cpp")
+    so = library_path(name)
+    if not so.is_file():
+        cxx = os.environ.get("CXX") or shutil.which("g++") or shutil.which("c++")
+        if cxx is None:
+            raise RuntimeError("no C++ compiler (g++ or c++) on PATH")
+        so.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}_kernel-", suffix=".so", dir=so.parent)
+        os.close(fd)
+        try:
+            p = subprocess.run([cxx, *_FLAGS, *_EXTRA.get(name, []), "-o", tmp, str(src)], capture_output=True, text=True,
+                               timeout=300)
+            if p.returncode != 0:
+                raise RuntimeError(f"{cxx} failed on {src.name}: {p.stderr.strip()[-500:]}")
+            os.replace(tmp, so)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return ctypes.CDLL(str(so))
+
+
+def load(name: str) -> ctypes.CDLL | None:
+    """The loaded kernel library ``name`` (built on first use), or None where it cannot be built."""
+    if name not in _loaded:
+        if os.environ.get("CALLIBENCH_NATIVE", "1") == "0":
+            _loaded[name], _reasons[name] = None, "disabled by CALLIBENCH_NATIVE=0"
+        else:
+            try:
+                _loaded[name] = _build(name)
+            except (OSError, RuntimeError, subprocess.TimeoutExpired) as e:
+                _loaded[name], _reasons[name] = None, str(e)
+    return _loaded[name]
+
+
+def reason(name: str) -> str | None:
+    """Why :func:`load` gave None for ``name`` (None if it loaded or was not asked yet)."""
+    return _reasons.get(name)

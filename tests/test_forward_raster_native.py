@@ -1,0 +1,146 @@
+"""The native window kernel of the renderer (callibench.forward.raster_native) against the torch
+renderer it replaces by default, the unwindowed full-canvas reference, finite differences, and the
+training-resolution helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from callibench.canvas import DEFAULT_CANVAS, Canvas
+from callibench.contact import F_DIM
+from callibench.forward import raster_native
+from callibench.forward.raster import (
+    RasterSettings,
+    downsample_coverage,
+    image_loss,
+    render_contours,
+    render_states,
+    training_canvas,
+)
+
+pytestmark = pytest.mark.skipif(not raster_native.available(),
+                                reason=f"native raster kernel unavailable: {raster_native.unavailable_reason()}")
+torch.set_num_threads(1)
+NATIVE, TORCH = RasterSettings(backend="native"), RasterSettings(backend="torch")
+
+
+def _states(B=3, T=60, seed=0, dtype=torch.float32):
+    """Surrogate-like contact states: a footprint of RMS radius 1-2.5 mm walking across the cell,
+    smooth random shapes (decaying Fourier coefficients), gates from off to fully on."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.linspace(0, 1, T, dtype=torch.float64)
+    start = torch.rand(B, 1, 2, generator=g, dtype=torch.float64) * 40 + 20
+    step = (torch.rand(B, 1, 2, generator=g, dtype=torch.float64) - 0.5) * 30
+    mu = start + step * t[None, :, None]
+    sigma = 1.0 + 1.5 * torch.rand(B, T, generator=g, dtype=torch.float64)
+    F = torch.randn(B, T, F_DIM, generator=g, dtype=torch.float64)
+    k = torch.cat([torch.arange(1, 17), torch.arange(1, 17)]).repeat(2).to(torch.float64)
+    F = F * 0.08 / k**1.5
+    F[..., 0] = 0.8  # Re c_+1: a unit-ish circle before the other harmonics
+    c = torch.rand(B, T, generator=g, dtype=torch.float64)
+    return [x.to(dtype) for x in (c, mu, sigma, F)]
+
+
+def test_native_matches_the_torch_renderer_at_256px():
+    st = _states(B=3, T=80)
+    a = render_states(*st, DEFAULT_CANVAS, TORCH)
+    b = render_states(*st, DEFAULT_CANVAS, NATIVE)
+    assert float(a.max()) > 0.9  # real ink
+    assert float((a - b).abs().max()) <= 1e-4
+
+
+def test_native_matches_the_unwindowed_reference():
+    cv = Canvas(80.0, 64)  # every frame on the whole canvas: the slow reference, on a small grid
+    st = _states(B=2, T=40, seed=6)
+    full = render_states(*st, cv, RasterSettings(backend="torch", full_canvas=True))
+    assert float((full - render_states(*st, cv, NATIVE)).abs().max()) <= 1e-4
+
+
+def test_native_gradients_equal_the_torch_renderer_in_float64():
+    st = [x.requires_grad_() for x in _states(B=2, T=30, seed=1, dtype=torch.float64)]
+    tgt = (render_states(*st, DEFAULT_CANVAS, TORCH).detach() > 0.5).double().roll(2, dims=-1)
+    grads = {}
+    # One frame per chunk: the torch renderer then evaluates each frame on exactly its own window, as
+    # the kernel does (with larger chunks it also adds the chunk's padding pixels, below the margin bound).
+    one_frame = RasterSettings(backend="torch", chunk_elems=1)
+    for name, s in (("torch", one_frame), ("native", NATIVE)):
+        loss = image_loss(render_states(*st, DEFAULT_CANVAS, s), tgt)["loss"]
+        grads[name] = torch.autograd.grad(loss, st)
+    for ga, gb in zip(grads["torch"], grads["native"]):
+        scale = float(ga.abs().max())
+        assert scale > 0
+        assert float((ga - gb).abs().max()) <= 1e-10 * scale
+
+
+def test_native_gradcheck_with_exposure():
+    cv = Canvas(8.0, 16)
+    ang = torch.linspace(0, 2 * np.pi, 25, dtype=torch.float64)[:-1]
+    r = 1.5 + 0.3 * torch.sin(3 * ang)
+    base = torch.stack([r * torch.cos(ang), r * torch.sin(ang)], -1)
+    shift = torch.tensor([[4.0, 4.0], [4.6, 3.9], [3.5, 4.4]], dtype=torch.float64)
+    poly = (base[None, None] + shift[None, :, None, :]).requires_grad_()
+    gate = torch.tensor([[0.9, 0.7, 0.5]], dtype=torch.float64, requires_grad=True)
+    ex = torch.tensor([[1.0, 0.5, 1.5]], dtype=torch.float64, requires_grad=True)
+    st = RasterSettings(eps_mm=0.4, backend="native")
+    assert torch.autograd.gradcheck(lambda p, g, e: render_contours(p, g, cv, st, exposure=e), (poly, gate, ex), atol=1e-6)
+
+
+def test_backward_touches_only_the_footprint_window():
+    cv = Canvas(40.0, 128)
+    c, mu, sigma, F = _states(B=1, T=1, seed=2, dtype=torch.float64)
+    c[:] = 1.0
+    mu[:] = torch.tensor([10.0, 30.0], dtype=torch.float64)
+    mu.requires_grad_()
+    ink = render_states(c, mu, sigma, F, cv, NATIVE)
+    # A loss on pixels far from the footprint (the right half of the cell) has no gradient to it.
+    far = ink[..., 64:].sum()
+    assert float(ink[..., 64:].max()) == 0.0
+    (g,) = torch.autograd.grad(far, mu, allow_unused=True)
+    assert g is None or float(g.abs().max()) == 0.0
+
+
+def test_thread_count_does_not_change_the_bits():
+    st = _states(B=2, T=40, seed=3)
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        a = render_states(*st, DEFAULT_CANVAS, NATIVE)
+        torch.set_num_threads(2)
+        b = render_states(*st, DEFAULT_CANVAS, NATIVE)
+    finally:
+        torch.set_num_threads(old)
+    assert torch.equal(a, b)
+
+
+def test_training_resolution_helpers():
+    cv = training_canvas(DEFAULT_CANVAS, 128)
+    assert cv.px == 128 and cv.size_mm == DEFAULT_CANVAS.size_mm
+    with pytest.raises(ValueError, match="must divide"):
+        training_canvas(DEFAULT_CANVAS, 100)
+    img = torch.rand(2, 256, 256)
+    ref = img.numpy().reshape(2, 128, 2, 128, 2).mean(axis=(2, 4))
+    np.testing.assert_allclose(downsample_coverage(img, 128).numpy(), ref, atol=1e-6)
+    assert downsample_coverage(img, 256) is img
+    # Rendering at 128 px is close to the 256 px ink block-averaged (same mm geometry, coarser pixels).
+    st = _states(B=2, T=60, seed=4)
+    hi = downsample_coverage(render_states(*st, DEFAULT_CANVAS, NATIVE), 128)
+    lo = render_states(*st, cv, NATIVE)
+    assert float((hi - lo).abs().mean()) < 0.01
+
+
+def test_backend_errors_are_named():
+    st = _states(B=1, T=5, seed=5)
+    with pytest.raises(ValueError, match="backend"):
+        render_states(*st, DEFAULT_CANVAS, RasterSettings(backend="cuda-please"))
+    with pytest.raises(RuntimeError, match="float32/float64"):
+        render_states(*[x.to(torch.bfloat16) for x in st], DEFAULT_CANVAS, NATIVE)
+
+
+def test_mixed_dtypes_are_promoted_as_the_torch_renderer_does():
+    c, mu, sigma, F = _states(B=1, T=20, seed=7)
+    a = render_states(c, mu.double(), sigma, F.double(), DEFAULT_CANVAS, TORCH)
+    b = render_states(c, mu.double(), sigma, F.double(), DEFAULT_CANVAS, NATIVE)
+    # (the torch renderer adds its chunk padding pixels, below the margin bound: hence 1e-4, not rounding)
+    assert b.dtype == torch.float64 and float(b.max()) > 0.5 and float((a - b).abs().max()) <= 1e-4
