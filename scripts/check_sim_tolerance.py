@@ -14,7 +14,10 @@ The prediction of a row is its saved ``.predictions/<id>.npz`` where committed, 
 made again (the oracle reads the sample's trajectory; other methods run on the sample's image;
 predictions are deterministic). The reference render is also scored against the row's own
 metrics (``repro``): a large value there means the prediction or the data are not the row's.
-Rows whose data root is missing (a CalliTraj-synth root not built here) are reported as skipped.
+Lines whose data root is missing (a CalliTraj-synth root not built here) are checked on their
+committed prediction files alone (the first few rows: prediction, uint8 input ink and render),
+after the reference engine has reproduced each saved render to 1/255 (``saved_only`` in the
+report); with none, the line is skipped.
 Exit status 0 when every checked line passes, 1 otherwise.
 """
 
@@ -79,6 +82,25 @@ def _prediction(row: dict[str, Any], results: Path, sample: Any, methods: dict[s
     return m.predict(sample.image, sample.canvas, sample_id=row["sample_id"], **kw)
 
 
+class _SavedSample:
+    """A committed prediction file seen as a sample: its input ink, canvas and saved render."""
+
+    def __init__(self, path: Path) -> None:
+        from callibench.canvas import DEFAULT_CANVAS
+        from callibench.eval.predictions import load_saved_prediction
+
+        self.prediction, self.render, self.image = load_saved_prediction(path)
+        if self.image is None or self.render is None:
+            raise ValueError(f"{path}: no saved input or render to check against")
+        self.canvas = DEFAULT_CANVAS  # the committed rows' canvas; verified against the render
+        if self.image.shape != self.canvas.shape:
+            raise ValueError(f"{path}: input of shape {self.image.shape}, not the default canvas {self.canvas.shape}")
+
+
+def _saved_sample(path: Path) -> _SavedSample:
+    return _SavedSample(path)
+
+
 def _sim_input(pred: Trajectory | Centerline, row: dict[str, Any]) -> tuple[Trajectory, BrushParams]:
     ps = row["protocol_settings"]
     brush = BrushParams()
@@ -97,18 +119,30 @@ def _scores(ink: np.ndarray, image: np.ndarray) -> dict[str, float]:
 
 def check_line(path: Path, results: Path, n: int, synth_root: Path | None, methods: dict[str, Any]) -> dict[str, Any]:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if not r.get("failure")][:n]
     out: dict[str, Any] = {"line": path.name, "n": 0, "samples": []}
+    if rows and rows[0].get("protocol") not in ("s", "forward"):
+        out["skipped"] = f"protocol {rows[0].get('protocol')!r} is not rendered by /s"
+        return out
+    rows = [r for r in rows if not r.get("failure")][:n]
     if not rows:
         out["skipped"] = "no rows"
         return out
     src = _split_source(rows[0], synth_root)
     if src is None:
-        out["skipped"] = f"data root of {rows[0]['dataset']} not available (--synth-root)"
-        return out
+        # No data root here: the rows whose prediction file was committed carry the prediction
+        # and the input ink (uint8); the canvas is checked by reproducing the saved render.
+        rows = [r for r in rows if r.get("prediction") and (results / r["prediction"]).exists()]
+        out["saved_only"] = f"data root of {path.name.split('__')[1]} not available: {len(rows)} committed prediction files"
+        if not rows:
+            out["skipped"] = out["saved_only"]
+            return out
     for row in rows:
-        sample = src.load(row["sample_id"])
-        pred = _prediction(row, results, sample, methods)
+        if src is None:
+            sample = _saved_sample(results / row["prediction"])
+            pred = sample.prediction
+        else:
+            sample = src.load(row["sample_id"])
+            pred = _prediction(row, results, sample, methods)
         traj, brush = _sim_input(pred, row)
         seed = int(row.get("seed") or 0)
         t0 = time.perf_counter()
@@ -117,6 +151,11 @@ def check_line(path: Path, results: Path, n: int, synth_root: Path | None, metho
         new = simulate(traj, brush, sample.canvas, seed=seed)
         t2 = time.perf_counter()
         so, sn = _scores(old.ink, sample.image), _scores(new.ink, sample.image)
+        if src is None:
+            # The saved render is the row's own (uint8): the reference engine must reproduce it.
+            err = float(np.abs(old.ink - sample.render).max())
+            if err > 1.0 / 255.0 + 1e-6:
+                raise ValueError(f"{row['sample_id']}: the reference render differs from the saved one by {err:.3g}; wrong canvas?")
         rec = {
             "sample_id": row["sample_id"],
             "frames": len(traj),
@@ -157,7 +196,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--n must be >= 1")
     if not args.results.is_dir():
         ap.error(f"--results {args.results}: no such folder")
-    paths = sorted(set(glob.glob(str(args.results / "*__s*.jsonl"))) | set(glob.glob(str(args.results / "particle__*__forward.jsonl"))))
+    # /s lines are named <method>__<dataset>__<split>__s[__<calibration>].jsonl (robot lines
+    # __robot__<cal> are skipped by their rows' protocol).
+    paths = sorted(set(glob.glob(str(args.results / "*__s.jsonl"))) | set(glob.glob(str(args.results / "*__s__*.jsonl")))
+                   | set(glob.glob(str(args.results / "particle__*__forward.jsonl"))))
     if args.lines:
         paths = [p for p in paths if Path(p).match(args.lines)]
     report: dict[str, Any] = {"tolerance": TOL, "n": args.n, "lines": []}
