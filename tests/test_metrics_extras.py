@@ -6,15 +6,15 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
+from scipy import ndimage
 from skimage.morphology import dilation, disk, skeletonize
 from skimage.segmentation import find_boundaries
 
 from callibench.canvas import Canvas
 from callibench.metrics import METRICS, boundary_f, metrics_of_kind, paper_metrics_of_kind, width_profile_error
-from callibench.metrics.boundary import boundary_map, boundary_precision_recall
+from callibench.metrics.boundary import boundary_map, boundary_precision_recall, edt
 from callibench.metrics.width_profile import local_width_px
 
 
@@ -88,12 +88,11 @@ def _brute_width(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cv_width_error(pred: np.ndarray, ref: np.ndarray, mm_per_px: float) -> float:
-    """The width error through OpenCV's exact Euclidean distance transform."""
+def _scipy_width_error(pred: np.ndarray, ref: np.ndarray, mm_per_px: float) -> float:
+    """The width error through scipy's Euclidean distance transform (the metric uses OpenCV's)."""
 
     def width(m: np.ndarray) -> np.ndarray:
-        u8 = np.pad(m, 1).astype(np.uint8)
-        return 2.0 * cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1].astype(np.float64)
+        return 2.0 * ndimage.distance_transform_edt(np.pad(m, 1))[1:-1, 1:-1]
 
     pm, rm = pred >= 0.5, ref >= 0.5
     s = skeletonize(rm)
@@ -179,11 +178,19 @@ def test_local_width_matches_brute_force(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_width_profile_matches_opencv(seed: int) -> None:
+def test_width_profile_matches_scipy(seed: int) -> None:
     a, b = _blobs(seed, (96, 96), 10), _blobs(seed + 50, (96, 96), 10)
     b = np.maximum(b, np.roll(a, 2, axis=0))
     got = width_profile_error(b, a, canvas=Canvas(80.0, 96))
-    assert got == pytest.approx(_cv_width_error(b, a, 80.0 / 96), rel=1e-5)
+    assert got == _scipy_width_error(b, a, 80.0 / 96)  # bit for bit (see edt)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_edt_equals_scipy_bit_for_bit(seed: int) -> None:
+    m = _blobs(seed, (120, 200), 20) >= 0.5
+    m[:, :2] = True  # ink on the image edge: outside is not paper for the bare transform
+    np.testing.assert_array_equal(edt(m), ndimage.distance_transform_edt(m))
+    np.testing.assert_array_equal(edt(~m), ndimage.distance_transform_edt(~m))
 
 
 @pytest.mark.parametrize("r", [4, 6, 10, 20])  # radii whose thinning is one pixel (not 3 or 17)

@@ -7,19 +7,19 @@ boundary F-score asks whether the outline of the ink lies where the reference's 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from ._validate import check_image_pair, check_positive, check_threshold
 from .image import DEFAULT_THRESHOLD, _ink
 
-__all__ = ["DEFAULT_TOLERANCE_PX", "boundary_map", "boundary_precision_recall", "boundary_f"]
+__all__ = ["DEFAULT_TOLERANCE_PX", "edt", "boundary_map", "boundary_precision_recall", "boundary_f"]
 
 #: Matching tolerance of :func:`boundary_f`, pixels (2 px = 0.625 mm on the 80 mm, 256 px cell).
 DEFAULT_TOLERANCE_PX = 2.0
 
 # 4-neighbourhood: a pixel is on the boundary when one of its edge neighbours is paper.
-_CROSS = ndimage.generate_binary_structure(2, 1)
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 
 
 def boundary_map(mask: np.ndarray) -> np.ndarray:
@@ -28,16 +28,31 @@ def boundary_map(mask: np.ndarray) -> np.ndarray:
     Pixels outside the image count as paper, so ink touching the image edge has a boundary
     there. Args: mask (H, W) bool. Returns (H, W) bool.
     """
-    m = np.asarray(mask, dtype=bool)
-    return m & ~ndimage.binary_erosion(m, structure=_CROSS, border_value=0)
+    m = np.ascontiguousarray(mask, dtype=bool)
+    # OpenCV's erosion, several times faster than scipy's binary_erosion on 256 x 256 masks.
+    eroded = cv2.erode(m.view(np.uint8), _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return m & ~eroded.view(bool)
+
+
+def edt(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance transform of a bool mask: for each True pixel the distance (px)
+    to the nearest False pixel of the image, 0 on False pixels; float64 (H, W), equal bit for
+    bit to :func:`scipy.ndimage.distance_transform_edt`.
+
+    OpenCV's exact transform (``DIST_MASK_PRECISE``) is several times faster than scipy's but
+    returns float32; every distance is the root of an integer (a squared pixel offset below
+    2^24, so float32 rounding is far below 0.5), so squaring and rounding recovers the integer
+    and the float64 root is exact. Pixels outside the image are not False (as in scipy)."""
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    d = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    return np.sqrt(np.rint(d * d))
 
 
 def _matched(boundary: np.ndarray, other: np.ndarray, tol: float) -> int:
     """How many True pixels of ``boundary`` lie within Euclidean distance ``tol`` (px) of a True
-    pixel of ``other`` (both non-empty): the distance transform of ``other``'s complement is the
+    pixel of ``other`` (both non-empty): the distance transform (:func:`edt`) of ``other``'s complement is the
     distance to its nearest pixel, the same test as a dilation by a disc of radius ``tol``."""
-    dist = ndimage.distance_transform_edt(~other)
-    return int(np.count_nonzero(boundary & (dist <= tol)))
+    return int(np.count_nonzero(boundary & (edt(~other) <= tol)))
 
 
 def boundary_precision_recall(pred: np.ndarray, ref: np.ndarray, *, tolerance_px: float = DEFAULT_TOLERANCE_PX,

@@ -8,11 +8,11 @@ by construction. This metric compares only the width, along the reference's cent
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 from skimage.morphology import skeletonize
 
 from ..canvas import DEFAULT_CANVAS, Canvas
 from ._validate import check_image_pair, check_threshold
+from .boundary import edt
 from .image import DEFAULT_THRESHOLD, _ink
 
 __all__ = ["local_width_px", "width_profile_error"]
@@ -33,7 +33,7 @@ def local_width_px(mask: np.ndarray) -> np.ndarray:
     m = np.asarray(mask, dtype=bool)
     # A one-pixel paper frame makes the image edge count as paper (edt sees no border otherwise).
     padded = np.pad(m, 1, constant_values=False)
-    return 2.0 * ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
+    return 2.0 * edt(padded)[1:-1, 1:-1]
 
 
 def width_profile_error(pred: np.ndarray, ref: np.ndarray, *, canvas: Canvas | None = None,
