@@ -129,3 +129,18 @@ def test_ring_dot_and_empty_images():
         CalliRewriteMethod().predict(dot.astype(np.float32), CANVAS, sample_id="dot")
     with pytest.raises(CoarseError, match="no ink"):
         CalliRewriteMethod().predict(np.zeros((128, 128), np.float32), CANVAS, sample_id="empty")
+
+
+def test_paired_bootstrap_against_scipy():
+    from scipy.stats import bootstrap
+
+    from callibench.baselines.callirewrite.evaluate_refinement import paired_bootstrap
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0.6, 0.9, 200)
+    b = a + rng.normal(0.01, 0.02, 200)
+    out = paired_bootstrap(a, b)
+    ref = bootstrap((b - a,), np.mean, method="percentile", n_resamples=10_000, random_state=0).confidence_interval
+    assert out["mean_diff"] == pytest.approx(float(np.mean(b - a)))
+    assert out["ci95"][0] == pytest.approx(ref.low, abs=1e-3) and out["ci95"][1] == pytest.approx(ref.high, abs=1e-3)
+    assert out["wins"] + out["ties"] + out["losses"] == 200

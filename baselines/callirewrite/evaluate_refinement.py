@@ -13,7 +13,8 @@ against that ink:
 * ``refined``: the method's inference (best of up to 3 chained episodes per stroke, by rec).
 
 Paired differences get a percentile bootstrap 95% interval of the mean (10,000 resamples,
-seed 0) and win/tie/loss counts.
+seed 0) and win/tie/loss counts. The env's own canvas error ``rec`` (droplet stamps, lower is
+better) is paired the same way, to tell "the policy learned its reward" from "/m improved".
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ def score_ink(ink: np.ndarray, actor, canvas: Canvas, episodes: int) -> dict[str
     for name, act, eps in (("coarse", None, 1), ("policy", actor, 1), ("refined", actor, episodes)):
         res, _ = refine_tasks(tasks, act, episodes=eps)
         out[name] = iou(render_centerline(_centerline(res, canvas), canvas), ink)
+        out[name + "_rec"] = float(np.mean([rec for _, _, rec in res]))  # the env's own canvas error
     return out
 
 
@@ -84,8 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     canvas = Canvas(DEFAULT_CANVAS.size_mm, a.px)
     held, _ = character_pools(a.train_chars, a.chars, a.seed)
     episodes = int(CONFIG["inference"]["max_episodes_per_stroke"])
-    per_stroke: dict[str, list[float]] = {"coarse": [], "policy": [], "refined": []}
-    per_char: dict[str, list[float]] = {"coarse": [], "policy": [], "refined": []}
+    keys = ("coarse", "policy", "refined", "coarse_rec", "policy_rec", "refined_rec")
+    per_stroke: dict[str, list[float]] = {k: [] for k in keys}
+    per_char: dict[str, list[float]] = {k: [] for k in keys}
     skipped = {"strokes": 0, "chars": 0}
     t0 = time.time()
     for ch in held:
@@ -106,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "policy": str(a.policy), "canvas_px": a.px, "held_out_chars": len(held), "skipped": skipped,
         "seconds": round(time.time() - t0, 1), "episodes_per_stroke": episodes,
-        "strokes": {"policy_vs_coarse": paired_bootstrap(per_stroke["coarse"], per_stroke["policy"]),
-                    "refined_vs_coarse": paired_bootstrap(per_stroke["coarse"], per_stroke["refined"])},
-        "characters": {"policy_vs_coarse": paired_bootstrap(per_char["coarse"], per_char["policy"]),
-                       "refined_vs_coarse": paired_bootstrap(per_char["coarse"], per_char["refined"])},
     }
+    for part, d in (("strokes", per_stroke), ("characters", per_char)):
+        report[part] = {"iou_policy_vs_coarse": paired_bootstrap(d["coarse"], d["policy"]),
+                        "iou_refined_vs_coarse": paired_bootstrap(d["coarse"], d["refined"]),
+                        "rec_policy_vs_coarse": paired_bootstrap(d["coarse_rec"], d["policy_rec"]),
+                        "rec_refined_vs_coarse": paired_bootstrap(d["coarse_rec"], d["refined_rec"])}
     text = json.dumps(report, indent=2) + "\n"
     if a.out:
         atomic_write_text(a.out, text)

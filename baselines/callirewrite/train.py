@@ -31,7 +31,7 @@ from callibench.canvas import Canvas
 
 from .env import DropletEnv, StrokeTask, tasks_from_font_strokes
 
-__all__ = ["character_pools", "font_tasks", "train", "main"]
+__all__ = ["character_pools", "font_tasks", "learning_curve", "train", "main"]
 
 TRAIN_CANVAS = Canvas(80.0, 128)
 
@@ -141,9 +141,32 @@ def train(
         export_policy(out, export, export.with_name("policy_reference.safetensors"),
                       extra={"steps": summary["steps"], "seed": seed, "wall_s": summary["wall_s"]})
         atomic_write_text(export.with_name("train_summary.json"), json.dumps(summary, indent=2) + "\n")
+        learning_curve(log.with_suffix(".monitor.csv"), export.with_name("learning_curve.csv"))
         say(f"exported the actor to {export}")
     logf.close()
     return summary
+
+
+def learning_curve(monitor_csv: Path, out_csv: Path, bin_steps: int = 10_000) -> list[dict]:
+    """Bin SB3's Monitor file (one row per episode: return r, length l, time t, rec) by
+    environment steps -> rows {steps_end, episodes, mean_return, mean_rec}, written as CSV."""
+    import csv
+
+    with open(monitor_csv, encoding="utf-8") as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    out, steps, cur = [], 0, []
+    for r in rows:
+        steps += int(r["l"])
+        cur.append(r)
+        if steps >= (len(out) + 1) * bin_steps:
+            out.append({"steps_end": steps, "episodes": len(cur),
+                        "mean_return": round(float(np.mean([float(c["r"]) for c in cur])), 3),
+                        "mean_rec": round(float(np.mean([float(c["rec"]) for c in cur])), 4)})
+            cur = []
+    lines = ["steps_end,episodes,mean_return,mean_rec"] + [
+        f"{o['steps_end']},{o['episodes']},{o['mean_return']},{o['mean_rec']}" for o in out]
+    atomic_write_text(out_csv, "\n".join(lines) + "\n")
+    return out
 
 
 def _save(model, out: Path) -> None:
