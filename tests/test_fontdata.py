@@ -304,3 +304,50 @@ def test_cli_show_split_index(data: Path, tmp_path: Path, capsys) -> None:
     n = len(load_script_set("Cursive", data))
     assert main(["data", "show", "cursive", str(n), "--out", str(tmp_path / "x.png"), "--data", str(data)]) == 2
     assert "out of range" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
+
+
+# --- SVG path parsing (fontTools.svgLib) --------------------------------------------------------
+
+
+def test_svg_paths_parse_bit_identical_to_the_hand_parser(data: Path) -> None:
+    """Every 30th character of the stroke data flattens to exactly the contours the earlier
+    hand-written M/L/H/V/Q/C/Z parser gave (digest computed with that parser before it was
+    replaced): the script sets and synth outlines built from them are unchanged."""
+    import hashlib
+    import json
+
+    from callibench.data.fontdata.raster import parse_svg_path
+    from callibench.data.fontdata.strokes import _stroke_root, stroke_data_chars
+
+    chars = sorted(stroke_data_chars(data))[::30]
+    root = _stroke_root(data)
+    h = hashlib.sha256()
+    for ch in chars:
+        for d in json.loads((root / f"{ch}.json").read_text("utf-8"))["strokes"]:
+            for c in parse_svg_path(d):
+                h.update(np.ascontiguousarray(c, dtype="<f8").tobytes())
+                h.update(b"|")
+    assert (len(chars), h.hexdigest()[:16]) == (320, "5e5a98d649a791e6")
+
+
+def test_svg_path_commands_by_hand() -> None:
+    from callibench.data.fontdata.raster import parse_svg_path
+
+    # Relative moves, h/v, and two subpaths: corners exactly where hand arithmetic puts them;
+    # "z" away from the start draws the closing edge's end vertex (a fill is unchanged by it).
+    a, b = parse_svg_path("m 1 1 h 4 v 3 h -4 z M 10 10 l 2 0 l 0 2 l -2 0 Z")
+    assert a.tolist() == [[1, 1], [5, 1], [5, 4], [1, 4], [1, 1]]
+    assert b.tolist() == [[10, 10], [12, 10], [12, 12], [10, 12], [10, 10]]
+    # A quadratic's midpoint is (p0 + 2 c + p2) / 4; flattening keeps the end point exactly.
+    (q,) = parse_svg_path("M 0 0 Q 5 10 10 0 L 10 -1 Z", tol=1e-3)
+    assert [10, 0] in q.tolist()
+    assert np.min(np.linalg.norm(q - [5.0, 5.0], axis=1)) < 0.05
+    # Arcs and smooth curves, which the hand parser refused: a half disc of radius 5 keeps
+    # every arc vertex at distance 5 from its centre (to the flattening tolerance).
+    (arc,) = parse_svg_path("M 0 0 A 5 5 0 0 1 10 0 Z", tol=1e-3)
+    r = np.linalg.norm(arc - [5.0, 0.0], axis=1)
+    assert np.all(np.abs(r[1:] - 5.0) < 0.02) and np.abs(arc[:, 1]).max() > 4.9  # sweeps to one side
+    (s,) = parse_svg_path("M 0 0 C 0 5 5 5 5 0 S 10 -5 10 0 L 10 -8 Z")
+    assert [10, 0] in s.tolist() and s[:, 1].min() == -8
+    with pytest.raises(ValueError, match="SVG path"):
+        parse_svg_path("10 10 L 5 5")

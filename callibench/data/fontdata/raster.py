@@ -14,8 +14,6 @@ Coordinates:
 
 from __future__ import annotations
 
-import re
-
 import cv2
 import numpy as np
 
@@ -35,10 +33,6 @@ __all__ = [
 BOX_SIZE = 1024.0  # units per edge of the Make Me a Hanzi box
 BOX_Y_MIN = -124.0  # y of the box's bottom edge (the font's descent)
 
-_TOKEN = re.compile(r"[MmLlHhVvQqCcZz]|[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
-_ARGS = {"M": 2, "L": 2, "H": 1, "V": 1, "Q": 4, "C": 6, "Z": 0}
-
-
 def _segments_for(length: float, tol: float) -> int:
     """Number of line segments for a curve whose control polygon is ``length`` long, so that
     the chord error stays below about ``tol`` (same units)."""
@@ -57,69 +51,74 @@ def _cubic(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, tol: 
     return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
 
 
+class _FlatteningPen:
+    """A fontTools pen collecting flattened closed contours (the drawing side of
+    ``fontTools.svgLib.path.parse_path``, which does the SVG parsing)."""
+
+    def __init__(self, tol: float) -> None:
+        self.tol = tol
+        self.contours: list[np.ndarray] = []
+        self._pieces: list[np.ndarray] = []
+        self._pos = np.zeros(2)
+        self._start = np.zeros(2)
+
+    def _end(self) -> None:
+        # A subpath with fewer than three pieces (the move plus two drawing commands) has no
+        # area to fill.
+        if len(self._pieces) >= 3:
+            self.contours.append(np.vstack(self._pieces))
+        self._pieces = []
+
+    def moveTo(self, pt) -> None:  # noqa: N802 - the fontTools pen protocol
+        self._end()
+        self._pos = np.array(pt, dtype=np.float64)
+        self._start = self._pos.copy()
+        self._pieces.append(self._pos[None, :])
+
+    def lineTo(self, pt) -> None:  # noqa: N802
+        self._pos = np.array(pt, dtype=np.float64)
+        self._pieces.append(self._pos[None, :])
+
+    def qCurveTo(self, *pts) -> None:  # noqa: N802
+        *offs, end = (np.array(p, dtype=np.float64) for p in pts)
+        # TrueType-style implied on-curve points between consecutive off-curve points.
+        for i, c in enumerate(offs):
+            e = end if i == len(offs) - 1 else (c + offs[i + 1]) / 2
+            self._pieces.append(_quad(self._pos, c, e, self.tol))
+            self._pos = e
+
+    def curveTo(self, c1, c2, end) -> None:  # noqa: N802
+        c1, c2, end = (np.array(p, dtype=np.float64) for p in (c1, c2, end))
+        self._pieces.append(_cubic(self._pos, c1, c2, end, self.tol))
+        self._pos = end
+
+    def closePath(self) -> None:  # noqa: N802
+        # parse_path draws a line back to the start where the path does not end there; the
+        # vertex is kept (a fill closes the polygon either way).
+        self._end()
+        self._pos = self._start.copy()
+
+    def endPath(self) -> None:  # noqa: N802
+        self._end()
+
+
 def parse_svg_path(d: str, tol: float = 0.5) -> list[np.ndarray]:
-    """Parse an SVG path string (M, L, H, V, Q, C, Z, absolute and relative) into closed
-    polygons, curves flattened to chord error about ``tol`` path units.
+    """Parse an SVG path string into closed polygons, curves flattened to chord error about
+    ``tol`` path units. Parsing is fontTools' (``fontTools.svgLib.path.parse_path``: every
+    SVG path command, absolute and relative, arcs as cubic curves).
 
     Returns a list of (N, 2) float64 contours in the path's own units; each subpath is one
     contour (implicitly closed, as a fill).
     """
-    tokens = _TOKEN.findall(d)
-    contours: list[np.ndarray] = []
-    cur: list[np.ndarray] = []
-    pos = np.zeros(2)
-    start = np.zeros(2)
-    cmd = ""
-    i = 0
+    from fontTools.svgLib.path import parse_path
 
-    def close() -> None:
-        if len(cur) >= 3:
-            contours.append(np.vstack(cur))
-        cur.clear()
-
-    while i < len(tokens):
-        tok = tokens[i]
-        if tok.isalpha():
-            cmd = tok
-            i += 1
-            if cmd in "Zz":
-                close()
-                pos = start.copy()
-                continue
-        elif not cmd:
-            raise ValueError(f"SVG path {d[:40]!r}... starts with a number, expected a command")
-        up = cmd.upper()
-        n = _ARGS[up]
-        if i + n > len(tokens) or any(t.isalpha() for t in tokens[i : i + n]):
-            raise ValueError(f"SVG path command {cmd!r} needs {n} numbers near token {i} of {d[:60]!r}")
-        a = np.array([float(t) for t in tokens[i : i + n]])
-        i += n
-        rel = cmd.islower()
-        if up == "M":
-            close()
-            pos = a + pos if rel else a
-            start = pos.copy()
-            cur.append(pos[None, :])
-            cmd = "l" if rel else "L"  # further pairs after M are line-tos
-        elif up == "L":
-            pos = a + pos if rel else a
-            cur.append(pos[None, :])
-        elif up == "H":
-            pos = np.array([a[0] + pos[0] if rel else a[0], pos[1]])
-            cur.append(pos[None, :])
-        elif up == "V":
-            pos = np.array([pos[0], a[0] + pos[1] if rel else a[0]])
-            cur.append(pos[None, :])
-        elif up == "Q":
-            c1, end = (a[:2] + pos, a[2:] + pos) if rel else (a[:2], a[2:])
-            cur.append(_quad(pos, c1, end, tol))
-            pos = end
-        elif up == "C":
-            c1, c2, end = (a[:2] + pos, a[2:4] + pos, a[4:] + pos) if rel else (a[:2], a[2:4], a[4:])
-            cur.append(_cubic(pos, c1, c2, end, tol))
-            pos = end
-    close()
-    return contours
+    pen = _FlatteningPen(tol)
+    try:
+        parse_path(d, pen)
+    except (ValueError, IndexError) as e:
+        raise ValueError(f"SVG path {d[:60]!r}: {e}") from None
+    pen.endPath()
+    return pen.contours
 
 
 def box_to_mm(xy_box: np.ndarray, canvas: Canvas) -> np.ndarray:
