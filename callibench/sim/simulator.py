@@ -272,6 +272,12 @@ def _run_particles(
     pen_all = a_z_all < 0.0
     pen_all[:, :, :nk] = False
     fold = _FoldPoses(prm, Rf, a_z_all, roots, np.flatnonzero(pen_all.any(axis=(0, 2))))
+    # First penetrating level of each frame over the batch (P where none).
+    pen_lv = pen_all.any(axis=0)  # (T, P)
+    pen_first = np.where(pen_lv.any(axis=-1), pen_lv.argmax(axis=-1), P)
+    vh32 = vhat.astype(f32)
+    zeros_B = np.zeros(B)
+    last_frames = {int(v) for v in last}
     air = AirModel(geo, pos, R, pen_all.any(axis=-1)) if cheap_air else None
     if air is not None and not air.enabled:
         air = None
@@ -351,23 +357,24 @@ def _run_particles(
         xl = x.reshape(B, 3, P, Nh)
         zl = xl[:, 2]  # (B, P, Nh)
         zmin = zl.min(axis=-1)  # (B, P), before contact handling
-        low = zmin <= eps
+        lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P,) over the batch
+        low_lv = lowest <= eps
         # chi_t before contact handling drives w_t and the spreading (eq. 2).
-        if low.any():
-            k_low = int(np.argmax(low.any(axis=0)))
+        k_low = int(low_lv.argmax()) if low_lv[-1] or low_lv.any() else P
+        if k_low < P:
             chi_pred = np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2)) / M
         else:
-            chi_pred = np.zeros(B)
+            chi_pred = zeros_B
 
         # 4. Contact folding where the axial reference a_k = p + (1 - kappa_k) L u is below the paper.
-        pen = pen_all[:, t]
-        any_pen = pen.any()
+        k0 = int(pen_first[t])
+        any_pen = k0 < P
         if any_pen:
-            k0 = int(np.argmax(pen.any(axis=0)))
+            pen = pen_all[:, t]
             fp = fold.at(t)
             w = np.clip(chi_pred / W_SATURATION, 0.0, 1.0).astype(f32)[:, None]  # (B, 1)
             # eq. (2): d_k = (w_t d_k^axis - (1 - w_t) v_hat) / |...|, x and y side by side (B, 2 Nh).
-            vxy = np.repeat(vhat[:, t].astype(f32), Nh, axis=-1)
+            vxy = np.repeat(vh32[:, t], Nh, axis=-1)
             g = w * fp["daxy"] - (1 - w) * vxy
             n = np.hypot(g[:, :Nh], g[:, Nh:])
             if n.min() > 1e-6:
@@ -390,25 +397,24 @@ def _run_particles(
             zl[:, k0:][pen[:, k0:]] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
-        below = zmin < 0.0
-        if below.any():
-            kz = int(np.argmax(below.any(axis=0)))
-            np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
+        if k_low < P:  # below the paper implies within eps of it
+            below = lowest < 0.0
+            if below.any():
+                kz = int(below.argmax())
+                np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
 
-        # Contact bookkeeping over the levels that reach the paper.
-        reach = low | pen
-        if reach.any():
-            kc = int(np.argmax(reach.any(axis=0)))
+        # Contact bookkeeping over the levels that reach the paper: within eps before the
+        # fold, or penetrating (put on the paper by it).
+        kc = min(k_low, k0)
+        if kc < P:
             now = zl[:, kc:] <= eps  # (B, P - kc, Nh)
             # Friction: particles in contact now and in the previous frame keep only
             # (1 - friction) of their tangential displacement.
             if t > 0 and was_from < P:
                 both = now & was[:, kc:]
                 if both.any():
-                    xpl = x_prev.reshape(B, 3, P, Nh)
-                    for c in (0, 1):
-                        xs_, ps_ = xl[:, c, kc:], xpl[:, c, kc:]
-                        np.copyto(xs_, ps_ + keep * (xs_ - ps_), where=both)
+                    xs_, ps_ = xl[:, :2, kc:], x_prev.reshape(B, 3, P, Nh)[:, :2, kc:]  # x and y at once
+                    np.copyto(xs_, ps_ + keep * (xs_ - ps_), where=both[:, None])
             was[:, min(was_from, kc):] = False
             was[:, kc:] = now
             was_from = kc
@@ -416,8 +422,7 @@ def _run_particles(
             chi[:, t] = counts / M
             for b in range(B):
                 if counts[b]:
-                    nb = now[b]
-                    contact_xy[b].append(np.stack([xl[b, 0, kc:][nb], xl[b, 1, kc:][nb]], axis=-1))
+                    contact_xy[b].append(xl[b, :2, kc:][:, now[b]].T)  # (n, 2), a view of a fresh copy
                 else:
                     contact_xy[b].append(empty)
             touched = True
@@ -430,8 +435,9 @@ def _run_particles(
             touched = bool(any_pen)
         if rec is not None:
             rec[:, t] = x
-        for b in np.flatnonzero(last == t):
-            final[b] = x[b]
+        if t in last_frames:
+            for b in np.flatnonzero(last == t):
+                final[b] = x[b]
         t += 1
     if not np.all(np.isfinite(final)):
         raise FloatingPointError("bristle particles became non-finite; check BrushParams gains")
