@@ -137,12 +137,15 @@ def test_fast_lift_and_drop_back_are_never_skipped() -> None:
 
 def test_batch_with_cheap_air_matches_single_runs() -> None:
     a, b = two_strokes_long_air(), straight_stroke(1.5, n_frames=90, tilt=0.2)
-    batch = simulate_batch([a, b], SMALL, CANVAS, seed=4)
+    batch = simulate_batch([a, b], SMALL, CANVAS, seed=4, record_particles=True)
+    assert batch[0].air.any()  # a runs in closed form while b, shorter, holds its last pose in the air
     for tr, rb in zip((a, b), batch):
-        rs = simulate(tr, SMALL, CANVAS, seed=4, engine="reference")
+        rs = simulate(tr, SMALL, CANVAS, seed=4, engine="reference", record_particles=True)
         assert np.array_equal(rb.n_contact, rs.n_contact)
         assert np.abs(rb.ink - rs.ink).max() < 0.05
         assert np.abs(rb.final_particles - rs.final_particles).max() < 2 * AIR_RELAX_TOL_MM
+        assert rb.particles.shape == rs.particles.shape
+        assert np.abs(rb.particles - rs.particles).max() < 2 * AIR_RELAX_TOL_MM
 
 
 def test_brush_too_small_for_affine_fit_runs_in_full() -> None:

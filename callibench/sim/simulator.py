@@ -316,10 +316,12 @@ def _run_particles(
                     for i in range(n):
                         ti = t + i
                         if rec is not None:
-                            air.reconstruct(A[i], rec[:, ti].reshape(B, 3, P, Nh))
-                        for b in np.flatnonzero(last == ti):
-                            air.reconstruct(A[i, b : b + 1], xs[b : b + 1])
-                            final[b] = xs[b].reshape(3, M)
+                            air.reconstruct(A[i], xs)
+                            rec[:, ti] = xs.reshape(B, 3, M)
+                        if ti in last_frames:
+                            for b in np.flatnonzero(last == ti):
+                                air.reconstruct(A[i, b : b + 1], xs[b : b + 1])
+                                final[b] = xs[b].reshape(3, M)
                         for b in range(B):
                             contact_xy[b].append(empty)
                     air.reconstruct(A[n - 1], x.reshape(B, 3, P, Nh))
