@@ -63,7 +63,7 @@ def test_view_cli_with_robot(tmp_path, capsys):
     from callibench.data.mcap_io import Sample, SampleMeta, write_sample
 
     log = write_sample(tmp_path / "s.mcap", Sample(traj(), SampleMeta(sample_id="v0", calligrapher="c", synthetic=True),
-                                                  image=np.zeros((16, 16), np.float32)))
+                                                  image=np.zeros((256, 256), np.float32)))  # the canvas size, as the reader requires
     out = tmp_path / "v.rrd"
     assert main(["view", str(log), "--out", str(out), "--robot", "builtin"]) == 0
     assert "executed, arm" in capsys.readouterr().out
@@ -100,7 +100,7 @@ def test_view_cli_sample_of_a_split_with_saved_prediction(tmp_path, capsys):
     tr = traj()
     tr = Trajectory(tr.t, tr.pos - [0, 0, 1.0], tr.quat)  # below the paper: footprints on every frame
     write_sample(root / "logs" / "c" / "v0.mcap", Sample(tr, SampleMeta(sample_id="v0", calligrapher="c", synthetic=True),
-                                                        image=np.zeros((16, 16), np.float32)))
+                                                        image=np.zeros((256, 256), np.float32)))  # the canvas size, as the reader requires
     (root / INDEX_NAME).write_text(build_index(root).to_csv(index=False))
     (root / SPLITS_NAME).write_text('{"version": 1, "seed": 0, "splits": {"collected": ["v0"]}}')
     preds = tmp_path / "preds"
@@ -175,7 +175,7 @@ def test_view_cli_particles_and_ink_steps_verified(tmp_path, capsys):
     tr = traj(30)
     tr = Trajectory(tr.t, tr.pos - [0, 0, 1.0], tr.quat)
     log = write_sample(tmp_path / "s.mcap", Sample(tr, SampleMeta(sample_id="v0", calligrapher="c", synthetic=True),
-                                                  image=np.zeros((16, 16), np.float32)))
+                                                  image=np.zeros((256, 256), np.float32)))  # the canvas size, as the reader requires
     out = tmp_path / "pi.rrd"
     assert main(["view", str(log), "--out", str(out), "--particle-frames", "2", "--ink-steps", "3",
                  "--robot", "builtin"]) == 0
