@@ -11,12 +11,15 @@ Modules are imported when the parser is built; keep their top-level imports ligh
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
-from typing import Sequence
+import warnings
+from pathlib import Path
+from typing import Any, Iterator, Sequence
 
 from . import __version__
-from .errors import CliError, ResultsBusyError
+from .errors import CliError, ResultsBusyError, suggest
 
 COMMAND_MODULES: list[str] = [
     "callibench.data.commands",
@@ -31,8 +34,22 @@ COMMAND_MODULES: list[str] = [
 ]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with "did you mean" on a bad choice (``callibench evalute`` -> ``'evaluate'``).
+
+    Subparsers are made with the parent's class, so every group and every ``choices=``
+    option gets the same wording as the rest of the package (:func:`errors.suggest`).
+    """
+
+    def _check_value(self, action: argparse.Action, value: object) -> None:
+        if action.choices is not None and value not in action.choices:
+            choices = [str(c) for c in action.choices]
+            raise argparse.ArgumentError(
+                action, f"invalid choice: {value!r}{suggest(str(value), choices) or ''} (choose from {', '.join(choices)})")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="callibench",
         description="Dataset, brush simulator and benchmark for 6-DoF brush trajectories "
         "from calligraphy images. Units: mm, s; degrees only in reports.",
@@ -53,6 +70,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _plain_warnings() -> Iterator[None]:
+    """Show the package's own warnings as one line each (``callibench: warning: ...``).
+
+    A library warning (e.g. "2 of 5 samples have rows") is meant for the user of the command,
+    not as a Python ``UserWarning`` with a file and line; other packages' warnings are shown
+    as Python shows them.
+    """
+    package = str(Path(__file__).resolve().parent)
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+
+        def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                 file: Any = None, line: str | None = None) -> None:
+            if str(Path(filename).resolve()).startswith(package) and issubclass(category, UserWarning):
+                print(f"callibench: warning: {message}", file=sys.stderr)
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 a check failed, 2 a usage or input error)."""
     parser = build_parser()
@@ -61,7 +101,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with _plain_warnings():
+            return int(args.func(args) or 0)
     except CliError as e:
         print(f"callibench: error: {e}", file=sys.stderr)
         return 2

@@ -214,7 +214,7 @@ def register(groups: dict[str, Any]) -> None:
 
     p = root.add_parser("compare", help="paired comparison of two result runs on the same samples",
                         description="Pair the rows of run A and run B by sample id and report, per metric, the means, "
-                        "the mean difference A - B with a paired bootstrap 95%% interval, wins/ties/losses and the "
+                        "the mean difference A - B with a paired bootstrap 95% interval, wins/ties/losses and the "
                         "Wilcoxon signed-rank p-value. Failed and unpaired samples are counted, never dropped.")
     p.add_argument("a", help="run A: a JSONL result file (or a quoted glob of its shard files)")
     p.add_argument("b", help="run B: a JSONL result file (or a quoted glob of its shard files)")

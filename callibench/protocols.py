@@ -232,7 +232,7 @@ def get_protocol(name: str, *, calibration: str | None = None, brush: Any = None
     key = name.lstrip("/")
     entry = PROTOCOL_REGISTRY.get(key)
     if entry is None:
-        raise UnknownProtocolError(f"unknown protocol {name!r}{suggest(key, PROTOCOL_REGISTRY, cutoff=0.0, n=2)} "
+        raise UnknownProtocolError(f"unknown protocol {name!r}{suggest(key, PROTOCOL_REGISTRY, n=2)} "
                                    f"(have: {', '.join(PROTOCOL_REGISTRY)})")
     if key == "m":
         if calibration is not None:

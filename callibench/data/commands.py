@@ -12,24 +12,37 @@ SEG_HELP = "contact hysteresis for stroke segmentation: enter below --z-down mm,
 def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     """Add the data subcommands and the top-level demo command."""
     data = groups["data"]
-    p = data.add_parser("info", help="summarise CalliTraj logs or a dataset root (units: mm, s)")
+    p = data.add_parser("info", help="summarise CalliTraj logs or a dataset root (units: mm, s)",
+                        description="Summarise CalliTraj logs or dataset roots: per root its logs, calligraphers, "
+                        "characters, scripts, splits and whether it is synthetic; per log its character, pose count, "
+                        "duration and rate, height range, pen-down segments (found by contact hysteresis) and scan. "
+                        "A root lists its first five logs. Units: mm, s.")
     p.add_argument("paths", nargs="+", type=Path, help="dataset roots or .mcap logs")
     p.add_argument("--z-down", type=float, default=-0.2, help=SEG_HELP)
     p.add_argument("--z-up", type=float, default=0.2, help=SEG_HELP)
     p.set_defaults(func=cmd_info)
 
-    p = data.add_parser("validate", help="check every log and table of a root (or single logs); lists every bad file")
+    p = data.add_parser("validate", help="check every log and table of a root (or single logs); lists every bad file",
+                        description="Check every MCAP log of a dataset root (or the logs given) against the CalliTraj "
+                        "profile and the documented bounds, and the root's index.csv and splits.json against its logs. "
+                        "Every bad file is listed (BAD), then the warnings (WARN); exit 1 if any file is bad.")
     p.add_argument("paths", nargs="+", type=Path, help="dataset roots or .mcap logs")
     p.add_argument("--max-duration-s", type=float, default=None, help="bound on a log's duration, s (default 3600)")
     p.add_argument("--max-frames", type=int, default=None, help="bound on a log's pose count (default 1,000,000)")
     p.set_defaults(func=cmd_validate)
 
-    p = data.add_parser("index", help="(re)build index.csv and splits.json of a dataset root from its logs")
-    p.add_argument("root", type=Path)
+    p = data.add_parser("index", help="(re)build index.csv and splits.json of a dataset root from its logs",
+                        description="Read every log under ROOT/logs/ and (re)write ROOT/index.csv (one row per log) and "
+                        "ROOT/splits.json (calligrapher-disjoint train/val/test and collected splits drawn with --seed), "
+                        "then summarise the root.")
+    p.add_argument("root", type=Path, help="dataset root (the folder holding logs/)")
     p.add_argument("--seed", type=int, default=0, help="seed of the calligrapher-disjoint splits")
     p.set_defaults(func=cmd_index)
 
-    p = groups["root"].add_parser("demo", help="write the built-in demo logs (synthetic) and summarise them")
+    p = groups["root"].add_parser("demo", help="write the built-in demo logs (synthetic) and summarise them",
+                                  description="Write the built-in demo dataset root: a few synthetic CalliTraj logs "
+                                  "(labelled synthetic, dataset callibench-demo) with index.csv and splits.json, then "
+                                  "summarise it. A quick way to try `evaluate`, `replay` and `view` without the font data.")
     p.add_argument("--out", type=Path, default=Path("demo-data"), help="dataset root to write (default demo-data/)")
     p.set_defaults(func=cmd_demo)
 

@@ -21,10 +21,13 @@ _UNITS = (
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "-o",
-        "--output",
+        "--out",
+        "--output",  # the old spelling, kept as an alias; --out is the name every command uses
+        dest="output",
         required=True,
         type=Path,
-        help="output: a .mcap file (one input only) or a directory that receives <sample-id>.mcap per input",
+        help="output: a .mcap file (one input only) or a directory that receives <sample-id>.mcap per input "
+        "(--output is an alias)",
     )
     p.add_argument(
         "--calibration",
@@ -151,9 +154,9 @@ def _outputs(args: argparse.Namespace, meta: Any) -> list[tuple[Path, Any]]:
         raise CliError("--sample-id names one sample; give one input, or leave it out to use each input's name")
     if out.suffix == ".mcap":
         if len(ins) > 1:
-            raise CliError(f"--output {out} is a file but {len(ins)} inputs were given; give a directory")
+            raise CliError(f"--out {out} is a file but {len(ins)} inputs were given; give a directory")
         if out.is_dir():
-            raise CliError(f"--output {out} is a directory; give a file name or a directory without the .mcap suffix")
+            raise CliError(f"--out {out} is a directory; give a file name or a directory without the .mcap suffix")
         return [(out, meta)]
     from .bounds import check_sample_id
 

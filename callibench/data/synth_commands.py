@@ -34,7 +34,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--keep-test-chars", action="store_true",
                    help="do not exclude the script test sets' characters (by default they are excluded, and the sets must be built)")
     p.add_argument("--stats", type=Path, default=None, help="also write per-sample stats of this run as JSON")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
+                   help="no progress bar (--no-progress is an alias)")
     p.set_defaults(func=_synth)
 
 

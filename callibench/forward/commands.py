@@ -48,7 +48,8 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--fresh", action="store_true",
                    help="start over even if OUT/last.safetensors exists (default: resume from it; a checkpoint written "
                    "under other settings is refused, naming the differing fields)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "--no-progress", dest="no_progress", action="store_true",
+                   help="no progress bar (--no-progress is an alias)")
     p.set_defaults(func=cmd_train_surrogate)
 
 

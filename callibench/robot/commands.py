@@ -28,8 +28,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
         "replay",
         help="replay a CalliTraj log, or a method's outputs on a split, on a simulated arm (IK + MuJoCo)",
         description="Differential IK (convex QP, joint and speed limits) and MuJoCo execution. "
-        "`replay LOG.mcap` prints the report (mm, degrees, s) and exits 0 when every control step was "
-        "tracked within tolerance, 1 otherwise. `replay --method M --split S` runs the method on the "
+        "`replay LOG.mcap` shows its stages on stderr, writes the full report (mm, degrees, s) to a JSON "
+        "file (--report), prints a few summary lines and exits 0 when every control step was reachable, "
+        "1 otherwise. `replay --method M --split S` runs the method on the "
         "split's Table IV subset, replays each output, renders what the arm executed through /s and "
         "appends result rows with protocol 'robot' to a JSONL file (a rerun resumes).",
     )
@@ -48,7 +49,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="LOG form: write the executed trajectory as a CalliTraj log here. --method form: "
                    f"results .jsonl file or a folder for an automatically named one (default: {DEFAULT_RUNS}/)")
-    p.add_argument("--report", type=Path, default=None, help="LOG form: write the report as JSON here")
+    p.add_argument("--report", type=Path, default=None,
+                   help="LOG form: write the full report (JSON) here; '-' prints it on stdout instead. Default: "
+                   f"beside --out (<out>.report.json), or {DEFAULT_RUNS}/<log name>.replay.json without --out")
     p.add_argument("--control-rate", type=float, default=100.0, help="IK / servo set-point rate, Hz (default 100)")
     p.add_argument("--physics-rate", type=float, default=1000.0, help="MuJoCo rate, Hz (default 1000)")
     p.add_argument("--frames", type=Path, default=None,
@@ -179,11 +182,16 @@ def _cmd_replay_log(args: argparse.Namespace) -> int:
 
         if gl_backend() is None:  # before the replay, so a machine without GL fails in a second
             raise CliError(f"--frames: {NO_GL_MESSAGE}")
+    report_path = _report_path(args.report, args.out, args.log)
+    _stage(f"replay {args.log}: building the arm ({args.robot})")
     scene = build_scene(args.robot)
+    _stage(f"replay {args.log}: IK at {args.control_rate:g} Hz and MuJoCo at {args.physics_rate:g} Hz")
     sample, res = _replay(args.log, scene, args.control_rate, args.physics_rate)
+    _stage(f"replay {args.log}: done in {res.report['timing']['wall_s']:.1f} s")
     if args.frames is not None and size is not None:
         from .render import render_replay_frames
 
+        _stage(f"replay {args.log}: rendering frames into {args.frames}")
         rendered = render_replay_frames(scene, res.q_exec, res.executed, args.frames, every=args.every,
                                         width=size[0], height=size[1], view=args.view, gif=args.gif)
         res.report["frames"] = rendered.to_dict()
@@ -195,12 +203,50 @@ def _cmd_replay_log(args: argparse.Namespace) -> int:
         )
         # No scan: the ink of what the arm wrote comes from rendering this trajectory through /s.
         write_sample(args.out, Sample(trajectory=res.executed, meta=meta))
+        print(f"wrote {args.out}")
     text = json.dumps(res.report, indent=2, sort_keys=True)
-    if args.report is not None:
-        with atomic_write(args.report, "w") as f:
+    if report_path is None:
+        print(text)
+    else:
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(report_path, "w") as f:
             f.write(text + "\n")
-    print(text)
+        print(_report_lines(res.report))
+        print(f"wrote {report_path}")
     return 0 if res.report["reachability"] >= 1.0 else 1
+
+
+def _stage(text: str) -> None:
+    """One progress line on stderr (a replay of one log has a few long stages, no loop to count)."""
+    import sys
+
+    print(text, file=sys.stderr, flush=True)
+
+
+def _report_path(report: Path | None, out: Path | None, log: Path) -> Path | None:
+    """Where the LOG form writes its report: --report, else beside --out, else runs/<log>.replay.json;
+    None for ``--report -`` (stdout)."""
+    if report is not None:
+        return None if str(report) == "-" else report
+    if out is not None:
+        return out.with_name(out.stem + ".report.json")
+    return Path(DEFAULT_RUNS) / f"{Path(log).stem}.replay.json"
+
+
+def _report_lines(report: dict[str, Any]) -> str:
+    """The few numbers of a replay report a reader looks at first (mm, degrees, s)."""
+    tr, ik, lim = report["tracking"], report.get("ik", {}), report.get("limits", {})
+    fast = (ik.get("too_fast") or {}).get("count", 0)
+    return "\n".join([
+        f"arm {report.get('arm', '?')}: reachability {report['reachability']:.4f}"
+        f"{f' ({fast} control steps too fast for the arm)' if fast else ''}",
+        f"tracking: position {tr['position_mm']['mean']:.3f} mm mean, {tr['position_mm']['max']:.3f} mm max; "
+        f"orientation {tr['orientation_deg']['mean']:.3f} deg mean, {tr['orientation_deg']['max']:.3f} deg max; "
+        f"{100 * tr['within_tolerance_fraction']:.1f}% of steps within tolerance",
+        f"limits: {lim.get('joint_limit_violations', 0)} joint, {lim.get('velocity_limit_violations', 0)} velocity, "
+        f"{lim.get('torque_saturations', 0)} torque saturations; "
+        f"simulated {report['timing']['simulated_s']:.2f} s in {report['timing']['wall_s']:.1f} s wall",
+    ])
 
 
 def _view_sample(args: argparse.Namespace) -> tuple[str, Any, Any, Any]:
