@@ -31,6 +31,8 @@ def test_wheel_layout(wheel):
     assert not any(n.startswith("baselines/") for n in names)
     assert "callibench/data/mcap_io.py" in names
     assert "callibench/assets/enc/model.safetensors" in names
+    # The forward model compiles its native kernels from sources shipped beside it.
+    assert "callibench/forward/raster_kernel.cpp" in names
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
     ep = next(n for n in names if n.endswith("entry_points.txt"))
     assert "callibench = callibench.cli:main" in zipfile.ZipFile(wheel).read(ep).decode()
