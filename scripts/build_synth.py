@@ -92,7 +92,9 @@ def figure(root: Path, out: Path, n: int = 6) -> None:
 
     from callibench.data.mcap_io import read_sample
 
-    paths = sorted((root / "logs").glob("*/*.mcap"))[:n]
+    # The first log of each calligrapher, so the figure shows n different writers.
+    firsts = [sorted(d.glob("*.mcap")) for d in sorted((root / "logs").iterdir()) if d.is_dir()]
+    paths = [f[0] for f in firsts if f][:n]
     if not paths:
         raise FileNotFoundError(f"{root}: no logs to draw")
     fig, axes = plt.subplots(1, len(paths), figsize=(2.6 * len(paths), 2.9))
@@ -180,7 +182,7 @@ def streaks_figure(root: Path, out: Path, n: int = 4) -> None:
         ax.set_title(f"stroke end, U+{ord(s.meta.character):04X} {s.meta.calligrapher}\nturns {np.degrees(ang):.0f} deg in its last frames", fontsize=7)
     for ax in axes.ravel():
         ax.set_axis_off()
-    fig.suptitle("CalliTraj-synth v2 (synthetic): dry-brush streaks (top) and stroke ends hooked by the lagging tip (bottom)", fontsize=9)
+    fig.suptitle("CalliTraj-synth v2 (synthetic): dry-brush streaks (top); hooked stroke ends, the lagging tip flaring each turn (bottom)", fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=150)

@@ -421,3 +421,20 @@ def test_killed_build_resumes_to_same_bytes(tmp_path):
     assert a == b
     for rel in a:
         assert (whole / rel).read_bytes() == (cut / rel).read_bytes(), rel
+
+
+def test_manifest_version_grows_with_n_and_refuses_other_worlds(tmp_path):
+    import json
+
+    from callibench.data.synth.build import _check_manifest, dataset_version
+
+    assert dataset_version(1000, 0) == "callitraj-synth-n1000-seed0-v2.0"
+    assert dataset_version(200, 0, "none") == "callitraj-synth-n200-seed0-v2.0-gap-none"
+    m = {"generator": GENERATOR, "world_gap": "all", "n": 2, "dataset_version": dataset_version(2, 0)}
+    _check_manifest(tmp_path, m)
+    _check_manifest(tmp_path, dict(m, n=4, dataset_version=dataset_version(4, 0)))  # a resume to a larger n
+    assert json.loads((tmp_path / "synth.json").read_text())["dataset_version"] == "callitraj-synth-n4-seed0-v2.0"
+    _check_manifest(tmp_path, m)  # a smaller prefix leaves it alone
+    assert json.loads((tmp_path / "synth.json").read_text())["n"] == 4
+    with pytest.raises(ValueError, match=r"differs in \['world_gap'\]"):
+        _check_manifest(tmp_path, dict(m, world_gap="none"))
