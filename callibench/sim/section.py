@@ -60,12 +60,15 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
         occ = cv2.erode(occ, _disc(r_close))
     found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pieces = [c.reshape(-1, 2) for c in found if len(c) >= 1]
-    areas = np.array([cv2.contourArea(c.reshape(-1, 1, 2)) for c in pieces])
-    best = int(np.argmax(areas))
-    if len(pieces) == 1 or areas[best] >= _KEEP_LARGEST_SHARE * areas.sum():
-        pts = pieces[best]
+    if len(pieces) == 1:  # the usual case: no areas to compare
+        pts = pieces[0]
     else:
-        pts = cv2.convexHull(np.concatenate(pieces).reshape(-1, 1, 2)).reshape(-1, 2)
+        areas = np.array([cv2.contourArea(c.reshape(-1, 1, 2)) for c in pieces])
+        best = int(np.argmax(areas))
+        if areas[best] >= _KEEP_LARGEST_SHARE * areas.sum():
+            pts = pieces[best]
+        else:
+            pts = cv2.convexHull(np.concatenate(pieces).reshape(-1, 1, 2)).reshape(-1, 2)
     # Grid cell (i, j) has its centre at lo + (i - margin + 0.5) h.
     mm = lo + (pts.astype(np.float64) - margin + 0.5) * h
     if len(mm) < 3:
