@@ -2,7 +2,8 @@
 replaced, measured in one run and reported as ratios.
 
     .venv/bin/python benchmarks/evaluate.py [--split collected] [--data ROOT] [--fonts regular]
-        [--methods oracle,skeleton] [--n 10] [--json out.json]
+        [--methods oracle,skeleton] [--n 10] [--repeats 1] [--json out.json]
+    .venv/bin/python benchmarks/evaluate.py --predictions leaderboard/results/<line>.predictions [...]
 
 For each (split, method) the first ``--n`` samples are predicted once, then each prediction
 is rendered under /s twice, alternating the order per sample: with
@@ -12,7 +13,9 @@ level-major loop, batched ink). Stages, in seconds per sample: ``predict`` (once
 ``resample`` (Centerline -> trajectory, or the 240 Hz / 0.3 mm resampling of a trajectory),
 ``particles``, ``sections``, ``ink`` (from ``SimResult.timings``) and ``metrics`` (every image
 metric against the sample's ink). ``render`` = resample + simulate, what the evaluation times
-as ``render_s``. Printed: medians per stage and the median over samples of new / old render
+as ``render_s``; with ``--repeats R`` the fastest of R renders per engine counts. ``--predictions``
+times committed prediction files (their saved input ink as the target) where the data root is
+not at hand. Printed: medians per stage and the median over samples of new / old render
 time. The machine may be shared: only ratios from one run mean anything.
 
 Robot replay stages (IK, MuJoCo, re-ink) are timed by ``benchmarks/robot.py``.
@@ -55,7 +58,38 @@ def _render(pred: Any, proto: ProtocolS, cal: Any, canvas: Any, image: np.ndarra
             "air_frames": float(res.timings.get("air_frames", 0))}
 
 
-def bench(label: str, source: Any, method_name: str, n: int) -> dict[str, Any]:
+def _summary(label: str, method_name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    return _summary(label, method_name, rows)
+
+
+def _best(pred: Any, proto: ProtocolS, cal: Any, canvas: Any, image: Any, engine: str, repeats: int) -> dict[str, float]:
+    """The fastest of ``repeats`` renders (a shared machine only ever adds time)."""
+    runs = [_render(pred, proto, cal, canvas, image, engine) for _ in range(repeats)]
+    return min(runs, key=lambda r: r["render"])
+
+
+def bench_saved(folder: str, n: int, repeats: int) -> dict[str, Any]:
+    """Render committed prediction files (``<line>.predictions/*.npz``: prediction, input ink) on
+    the default canvas, for lines whose data root is not here."""
+    import glob
+
+    from callibench.canvas import DEFAULT_CANVAS
+    from callibench.eval.predictions import load_saved_prediction
+
+    proto = ProtocolS()
+    cal = load_calibration(proto.calibration, proto.brush)
+    rows = []
+    for i, f in enumerate(sorted(glob.glob(os.path.join(folder, "*.npz")))[:n]):
+        pred, _, image = load_saved_prediction(f)
+        order = ("reference", "fast") if i % 2 == 0 else ("fast", "reference")
+        r = {eng: _best(pred, proto, cal, DEFAULT_CANVAS, image, eng, repeats) for eng in order}
+        rows.append({"sample_id": os.path.basename(f)[:-4], "predict": 0.0, "old": r["reference"], "new": r["fast"]})
+        print(f"  {rows[-1]['sample_id']:28s} frames {int(r['fast']['frames']):6d} (air {int(r['fast']['air_frames']):5d})  render old "
+              f"{r['reference']['render']:6.2f} s new {r['fast']['render']:6.2f} s  ({r['fast']['render'] / r['reference']['render']:.3f})", flush=True)
+    return _summary(os.path.basename(os.path.normpath(folder)), "saved predictions", rows)
+
+
+def bench(label: str, source: Any, method_name: str, n: int, repeats: int = 1) -> dict[str, Any]:
     from callibench.methods import get_method
 
     method = get_method(method_name)
@@ -71,7 +105,7 @@ def bench(label: str, source: Any, method_name: str, n: int) -> dict[str, Any]:
         pred = method.predict(sample.image, sample.canvas, sample_id=sid, **kw)
         t_pred = time.perf_counter() - t0
         order = ("reference", "fast") if i % 2 == 0 else ("fast", "reference")
-        r = {eng: _render(pred, proto, cal, sample.canvas, sample.image, eng) for eng in order}
+        r = {eng: _best(pred, proto, cal, sample.canvas, sample.image, eng, repeats) for eng in order}
         rows.append({"sample_id": sid, "predict": t_pred, "old": r["reference"], "new": r["fast"]})
         print(f"  {sid:28s} frames {int(r['fast']['frames']):6d} (air {int(r['fast']['air_frames']):5d})  render old "
               f"{r['reference']['render']:6.2f} s new {r['fast']['render']:6.2f} s  ({r['fast']['render'] / r['reference']['render']:.3f})", flush=True)
@@ -95,11 +129,22 @@ def main() -> int:
     ap.add_argument("--fonts", default="regular", help="font script set to time too ('' for none)")
     ap.add_argument("--methods", default="oracle,skeleton", help="comma-separated methods (default oracle,skeleton)")
     ap.add_argument("--n", type=int, default=10, help="samples per split and method (default 10)")
+    ap.add_argument("--repeats", type=int, default=1, help="renders per engine and sample, the fastest kept (default 1)")
+    ap.add_argument("--predictions", action="append", default=[],
+                    help="a committed <line>.predictions folder to time instead of a split (repeatable; no data root needed)")
     ap.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     args = ap.parse_args()
-    if args.n < 1:
-        ap.error("--n must be >= 1")
+    if args.n < 1 or args.repeats < 1:
+        ap.error("--n and --repeats must be >= 1")
     out: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus", "runs": []}
+    if args.predictions:
+        for folder in args.predictions:
+            print(folder, flush=True)
+            out["runs"].append(bench_saved(folder, args.n, args.repeats))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(out, f, indent=2)
+        return 0
     root = args.data or str(demo_data_root())
     sources = [(f"{os.path.basename(os.path.normpath(root))}:{args.split}", load_split(args.split, root), args.methods.split(","))]
     if args.fonts:
@@ -108,7 +153,7 @@ def main() -> int:
     for label, src, methods in sources:
         for m in methods:
             print(f"{label} / {m}", flush=True)
-            out["runs"].append(bench(label, src, m, args.n))
+            out["runs"].append(bench(label, src, m, args.n, args.repeats))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)
