@@ -11,7 +11,10 @@ Per trajectory (wall time of the batch / batch size), both sides at batch B and 
   torch renderer this benchmark timed before the native window kernel) and with the default
   renderer at each training resolution (``--train-px``, default 256 and 128: rendered on
   :func:`training_canvas` against the target area-averaged to it). ``speedup_fwd_bwd_<px>`` is the
-  reference's time over the default renderer's, at the same batch in the same run.
+  torch renderer's time over the default renderer's (both with the surrogate's default scan), and
+  ``speedup_fwd_bwd_<px>_vs_before`` the time of the forward model as it was before the native
+  kernels (torch renderer and the chunked torch scan, ``scan="sequential"``) over the default one,
+  at the same batch in the same run.
 
 Trajectories: the train split of ``--data`` (default: a fresh demo root), each resampled
 uniformly in time to the surrogate's rate (120 Hz) and cut to a window of T frames starting
@@ -22,11 +25,13 @@ run. Threads: ``--threads`` for torch; the simulator runs its own (numpy) code.
 
     .venv/bin/python benchmarks/forward.py --batch 32 --frames 384 [--data ROOT] [--checkpoint DIR] [--threads 1]
         [--train-px 256 128] [--skip-batch1]
+    .venv/bin/python benchmarks/forward.py --step-cost --batch 4 --frames 1600 --repeat 3   # Stage I step cost
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import tempfile
 import time
@@ -45,6 +50,22 @@ def _timeit(fn, repeat: int) -> float:
     return best
 
 
+@contextlib.contextmanager
+def _scan(model, method: str):
+    """Temporarily run every Mamba block of ``model`` with scan ``method``."""
+    from callibench.forward.mamba import Mamba
+
+    blocks = [m for m in model.modules() if isinstance(m, Mamba)]
+    old = [m.scan for m in blocks]
+    for m in blocks:
+        m.scan = method
+    try:
+        yield
+    finally:
+        for m, o in zip(blocks, old):
+            m.scan = o
+
+
 def _window(traj, rate_hz: float, T: int):
     """``traj`` at ``rate_hz``, frames [s, s + T) with s 10 frames before the first pressed one;
     a trajectory shorter than T frames at that rate is resampled to T frames over its duration."""
@@ -56,6 +77,39 @@ def _window(traj, rate_hz: float, T: int):
     down = np.nonzero(tr.pos[:, 2] < 0)[0]
     s = min(max(0, int(down[0]) - 10) if len(down) else 0, len(tr) - T)
     return Trajectory(tr.t[s : s + T], tr.pos[s : s + T], tr.quat[s : s + T])
+
+
+def step_cost(batch: int, frames: int, repeat: int) -> None:
+    """Cost of one Stage I optimiser step (forward + eq. 4 + backward + AdamW) for each built-in config,
+    with the native scan and with the chunked torch scan, on a synthetic batch (batch x frames poses)."""
+    from callibench.contact import STATE_DIM
+    from callibench.forward.surrogate import CONFIGS, ContactSurrogate, surrogate_loss
+
+    g = torch.Generator().manual_seed(0)
+    pos = torch.cumsum(torch.randn(batch, frames, 3, generator=g) * 0.2, 1) + torch.tensor([40.0, 40, 0])
+    quat = torch.nn.functional.normalize(torch.tensor([0.1, 0, 0, 1.0]) + 0.02 * torch.randn(batch, frames, 4, generator=g), dim=-1)
+    st = torch.zeros(batch, frames, STATE_DIM)
+    st[..., 0] = (torch.rand(batch, frames, generator=g) > 0.4).float()
+    st[..., 3] = 1.0
+    rows = {}
+    for name, cfg in CONFIGS.items():
+        for scan in ("auto", "sequential"):
+            torch.manual_seed(0)
+            model = ContactSurrogate(cfg)
+            opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+
+            def one():
+                loss = surrogate_loss(model(pos, quat), st)["loss"]
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+
+            with _scan(model, scan):
+                t = _timeit(one, repeat)
+            rows[f"{name}_{scan}"] = t
+            print(f"Stage I step, {name} ({cfg.n_blocks} blocks, width {cfg.d_model}), scan {scan}: {t:.3f} s "
+                  f"(batch {batch} x {frames} frames)", flush=True)
+    print(json.dumps(rows, sort_keys=True))
 
 
 def main() -> None:
@@ -70,8 +124,13 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="dataset root (default: a fresh demo root)")
     ap.add_argument("--train-px", type=int, nargs="+", default=[256, 128], help="training resolutions timed (px)")
     ap.add_argument("--skip-batch1", action="store_true", help="time batch B only (not also batch 1)")
+    ap.add_argument("--step-cost", action="store_true",
+                    help="only time one Stage I step per config and scan (batch --batch x --frames poses), then exit")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.step_cost:
+        step_cost(args.batch, args.frames, max(args.repeat, 1))
+        return
 
     from callibench.canvas import DEFAULT_CANVAS
     from callibench.data.dataset import CalliTrajDataset
@@ -142,6 +201,9 @@ def main() -> None:
         t_i = _timeit(sur_ink, args.repeat)
         t_i_ref = _timeit(sur_ink_ref, args.repeat)
         t_fb_ref = _timeit(lambda: sur_fb(reference), args.repeat)
+        # Today's forward model before the native kernels: torch renderer and the chunked torch scan.
+        with _scan(model, "sequential"):
+            t_fb_old = _timeit(lambda: sur_fb(reference), args.repeat)
         t_fb = {px: _timeit(lambda: sur_fb(RasterSettings(), px), args.repeat) for px in args.train_px}
         r = {
             "sim_states_s": t_sim_states / B, "sur_states_s": t_s / B, "ratio_states": t_sim_states / t_s,
@@ -149,17 +211,21 @@ def main() -> None:
             "sur_ink_reference_s": t_i_ref / B, "ratio_ink_reference": t_sim_ink / t_i_ref,
             "sur_fwd_bwd_reference_s": t_fb_ref / B,
         }
+        r["sur_fwd_bwd_before_s"] = t_fb_old / B
         for px, t in t_fb.items():
             r[f"sur_fwd_bwd_{px}_s"] = t / B
             r[f"speedup_fwd_bwd_{px}"] = t_fb_ref / t
+            r[f"speedup_fwd_bwd_{px}_vs_before"] = t_fb_old / t
         rows[f"batch{B}"] = r
         print(f"batch {B} x {args.frames} frames, per trajectory (s), torch threads {args.threads}, model {model.config.name}:")
         print(f"  contact states : simulator {r['sim_states_s']:.4f}  surrogate {r['sur_states_s']:.4f}  ratio {r['ratio_states']:.1f}x")
         print(f"  states + ink   : simulator {r['sim_ink_s']:.4f}  surrogate+renderer {r['sur_ink_s']:.4f}  ratio {r['ratio_ink']:.1f}x"
               f"  (reference renderer {r['sur_ink_reference_s']:.4f}, ratio {r['ratio_ink_reference']:.1f}x)")
-        print(f"  fwd + bwd      : surrogate+renderer+loss, reference renderer at {canvas.px} px {r['sur_fwd_bwd_reference_s']:.4f}")
+        print(f"  fwd + bwd      : surrogate+renderer+loss at {canvas.px} px, torch renderer + torch scan (before) "
+              f"{r['sur_fwd_bwd_before_s']:.4f}, torch renderer {r['sur_fwd_bwd_reference_s']:.4f}")
         for px in t_fb:
-            print(f"                   default renderer at {px} px {r[f'sur_fwd_bwd_{px}_s']:.4f}  speedup {r[f'speedup_fwd_bwd_{px}']:.1f}x")
+            print(f"                   default renderer at {px} px {r[f'sur_fwd_bwd_{px}_s']:.4f}  speedup "
+                  f"{r[f'speedup_fwd_bwd_{px}']:.1f}x over the torch renderer, {r[f'speedup_fwd_bwd_{px}_vs_before']:.1f}x over before")
     print(json.dumps(rows, sort_keys=True))
 
 
