@@ -99,6 +99,7 @@ def summarize(per: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
         diff = {}
         for k in per["stage2"]:
             d = np.asarray(per["stage3"][k]) - np.asarray(per["stage2"][k])
+            # "wins" = Stage III higher (better for IoU / clDice, worse for the error metrics)
             diff[k] = dict(_ci(d), wins=int((d > 1e-9).sum()), ties=int((np.abs(d) <= 1e-9).sum()), losses=int((d < -1e-9).sum()))
         out["stage3_minus_stage2"] = diff
     return out
@@ -205,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, s, targets in (("font", font, font_target), ("synth", synth, synth_target)):
         for i in range(min(4, len(s))):
             t = targets[i]
-            rows.append((f"{name} {s.keys[i]}", [_crop(x, t) for x in (t, inks[name]["stage2"][i], inks[name]["stage3"][i])]))
+            key = s.keys[i] if name == "synth" else f"U+{ord(s.keys[i][0]):04X}{s.keys[i][1:]}"
+            rows.append((f"{name} {key}", [_crop(x, t) for x in (t, inks[name]["stage2"][i], inks[name]["stage3"][i])]))
     _figure(out / "stroke_eval.png", rows, ["target ink", "Stage II (/s)", "Stage II+III (/s)"])
     print(_markdown(result))
     return 0
@@ -234,8 +236,9 @@ def _markdown(r: dict[str, Any]) -> str:
             ori = _fmt(m["orient_err_deg"], 2) if "orient_err_deg" in m else "-"
             label = "II" if stage == "stage2" else "II + III"
             lines.append(f"| {name} | {label} | {m['ink_iou']['n']} | {pose} | {ori} | {_fmt(m['ink_iou'])} | {_fmt(m['ink_cldice'])} |")
-    lines += ["", "Paired difference, Stage II + III minus Stage II (per-stroke bootstrap; wins / ties / losses):", ""]
-    lines += ["| set | metric | difference | wins / ties / losses |", "|---|---|---|---|"]
+    lines += ["", "Paired difference, Stage II + III minus Stage II (bootstrap of the per-stroke differences; "
+              "strokes where Stage II + III is higher / equal / lower; higher is better for IoU and clDice, worse for the errors):", ""]
+    lines += ["| set | metric | difference | higher / equal / lower |", "|---|---|---|---|"]
     for name in ("synth", "font"):
         for k, d in r[name]["stage3_minus_stage2"].items():
             lines.append(f"| {name} | {k} | {_fmt(d)} | {d['wins']} / {d['ties']} / {d['losses']} |")

@@ -170,7 +170,7 @@ def run_stage2(args: argparse.Namespace, conf: dict[str, Any], log) -> Path:
     src = SynthStrokeData(data, norm, shift_px=int(st.get("shift_px", 0)), seed=args.seed)
     run_info = {"stage": 2, "model": mc.to_dict(), "normalization": norm.to_dict(), "settings": st, "data": data.sources}
     res = _fit(model, stage2_loss, src, _loop_config(st, args.device, args.seed, args.max_steps), Path(args.run_dir) / f"stage2-{mc.name}",
-               run_info=run_info, data_hash=data.sources["logs_hash"], command=args.command, log=log)
+               run_info=run_info, data_hash=data.sources["logs_hash"], command=args.command, log=log, log_every=1)
     out = Path(args.out) / f"stage2-{mc.name}"
     if res.finished:
         info = {"stage": 2, "data": data.sources, "skipped": dict(data.skipped), "settings": st, "command": args.command,
@@ -198,21 +198,30 @@ def run_stage3(args: argparse.Namespace, conf: dict[str, Any], log) -> Path:
                               max_strokes=st.get("max_strokes"), pool_name="train")
     log(f"stage III data: {len(data)} font strokes of {len(train_chars)} non-test characters; skipped {dict(data.skipped)}")
     sources = dict(data.sources, chars="".join(train_chars), held_out_chars_hash=_hash("".join(held_chars)))
-    run_info = {"stage": 3, "model": mc.to_dict(), "init": str(init), "surrogate": scfg.get("data_hash", ""),
+    run_info = {"stage": 3, "model": mc.to_dict(), "init": _rel(init), "surrogate": scfg.get("data_hash", ""),
                 "settings": st, "data": {k: v for k, v in sources.items() if k != "chars"}}
     loss = make_stage3_loss(surrogate, int(st["render_px"]), float(st["lambda_mid"]), int(st.get("max_frames", 480)))
     torch.manual_seed(args.seed)
     res = _fit(model, loss, FontStrokeData(data), _loop_config(st, args.device, args.seed, args.max_steps),
                Path(args.run_dir) / f"stage3-{mc.name}", run_info=run_info, data_hash=data.sources["chars_hash"],
-               command=args.command, log=log)
+               command=args.command, log=log, log_every=1)
     out = Path(args.out) / f"stage3-{mc.name}"
     if res.finished:
-        info = {"stage": 3, "init": {"path": str(init), "data": init_cfg.get("data")}, "data": sources,
-                "skipped": dict(data.skipped), "settings": st, "surrogate": {"path": str(surrogate_dir), "data_hash": scfg.get("data_hash")},
+        info = {"stage": 3, "init": {"path": _rel(init), "data": init_cfg.get("data")}, "data": sources,
+                "skipped": dict(data.skipped), "settings": st, "surrogate": {"path": _rel(surrogate_dir), "data_hash": scfg.get("data_hash")},
                 "command": args.command, "code_version": _code_version(), "steps": res.step, "train_rows": res.rows[-3:], "seed": args.seed}
         save_predictor(out, res.model, info)
         log(f"stage III weights -> {out}")
     return out
+
+
+def _rel(p: Path) -> str:
+    """A path relative to the repository when it lies inside it (so committed configs hold no machine paths)."""
+    repo = HERE.parent.parent
+    try:
+        return Path(p).resolve().relative_to(repo).as_posix()
+    except ValueError:
+        return str(p)
 
 
 def _hash(s: str) -> str:
