@@ -74,7 +74,7 @@ def _leaderboard(args: argparse.Namespace) -> int:
         from .atomic import atomic_write_text
         from .compare import reference_comparisons
 
-        for p in write_all(summary, args.write, preamble=preamble):
+        for p in write_all(summary, args.write, preamble=preamble, scale_csv=_scale_csv(args, given)):
             print(f"wrote {p}")
         text = reference_comparisons(rows, n_boot=args.n_boot, seed=args.seed)
         if text:
@@ -83,9 +83,11 @@ def _leaderboard(args: argparse.Namespace) -> int:
     elif args.out:
         from .atomic import atomic_write_text
 
-        atomic_write_text(args.out, render_tables(summary, args.format, **({"preamble": preamble} if args.format == "md" else {})))
+        kw = {"md": {"preamble": preamble}, "html": {"scale_csv": _scale_csv(args, given)}}.get(args.format, {})
+        atomic_write_text(args.out, render_tables(summary, args.format, **kw))
     else:
-        print(render_tables(summary, args.format), end="")
+        print(render_tables(summary, args.format, **({"scale_csv": _scale_csv(args, given)} if args.format == "html" else {})),
+              end="")
     if args.plot:
         plot_bars(summary, args.metric, args.plot)
     if args.figures:
@@ -102,6 +104,20 @@ def _leaderboard(args: argparse.Namespace) -> int:
         if not out:
             print("no /s predictions to draw figures from")
     return 0
+
+
+def _scale_csv(args: argparse.Namespace, given: list[Path]) -> Path | None:
+    """The scale cards the HTML page shows: --scale-card, else ``scale.csv`` beside the (first) results
+    folder, where ``--scale`` writes it by default (leaderboard/results -> leaderboard/scale.csv)."""
+    from .errors import CliError
+
+    if args.scale_card is not None:
+        if not Path(args.scale_card).is_file():
+            raise CliError(f"--scale-card {args.scale_card}: no such file; write it with `callibench leaderboard --scale`")
+        return Path(args.scale_card)
+    first = (given or [Path(DEFAULT_RESULTS)])[0]
+    beside = (first if first.is_dir() else first.parent).parent / "scale.csv"
+    return beside if beside.is_file() else None
 
 
 def _run_rows(spec: str) -> list[dict[str, Any]]:
@@ -208,6 +224,9 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--scale", nargs="?", const="leaderboard", default=None, metavar="DIR",
                    help="instead of tables, write the scale card of every split with rows (scale.md, scale.csv) "
                         "into DIR (default: leaderboard)")
+    p.add_argument("--scale-card", default=None, metavar="FILE",
+                   help="scale cards (scale.csv) shown beside the tables of the HTML page (default: scale.csv "
+                   "beside the results folder, if there)")
     p.add_argument("--scale-root", action="append", default=[], metavar="DATASET=PATH",
                    help="with --scale: the CalliTraj root of a dataset (font sets and the demo need none)")
     p.set_defaults(func=_leaderboard)

@@ -32,7 +32,6 @@ deterministic: the same rows give the same bytes.
 
 from __future__ import annotations
 
-import html
 import io
 import json
 import warnings
@@ -432,7 +431,20 @@ def _headers(t: Table, tex: bool = False) -> list[str]:
 
 def _caption(t: Table) -> str:
     return (f"{t.caption}. Mean over samples [percentile bootstrap 95% interval]; n (failed): samples with a row "
-            "(failed ones have no values and are counted); best method value bold; references set apart")
+            "(failed ones have no values and are counted); best method value bold; references set apart"
+            + partial_note(t))
+
+
+def partial_lines(t: Table) -> list[str]:
+    """``"<line> on <dataset>/<split>: n of N"`` for each line of ``t`` with fewer samples than its split."""
+    return [f"{label} on {g.dataset}/{g.split}: {g.n} of {g.n_expected}"
+            for label, _, cells in t.lines for g in cells if g is not None and g.n < g.n_expected]
+
+
+def partial_note(t: Table) -> str:
+    """The caption's mark of partial lines (``"; partial: ..."``), or "" when every line covers its split."""
+    lines = partial_lines(t)
+    return f"; partial (fewer samples than the split): {'; '.join(lines)}" if lines else ""
 
 
 def to_markdown(summary: Sequence[GroupSummary], *, preamble: str = "") -> str:
@@ -479,32 +491,11 @@ def to_latex(summary: Sequence[GroupSummary]) -> str:
     return "\n".join(parts)
 
 
-def to_html(summary: Sequence[GroupSummary]) -> str:
-    """A static HTML page with every table."""
-    out = ["<!DOCTYPE html>", "<html><head><meta charset=\"utf-8\"><title>callibench leaderboard</title>",
-           "<style>body{font-family:sans-serif}table{border-collapse:collapse;margin:1em 0}td,th{padding:2px 8px;"
-           "border-bottom:1px solid #ccc;text-align:right}td:first-child,th:first-child{text-align:left}"
-           "tr.ref td{color:#555;font-style:italic}tr.sep td{border-top:2px solid #000}"
-           "caption{text-align:left;font-size:90%;caption-side:bottom}</style></head><body>",
-           "<h1>callibench leaderboard</h1>"]
-    for t in build_tables(summary):
-        out.append(f"<h2>{html.escape(t.title)}</h2>")
-        out.append(f"<table><caption>{html.escape(_caption(t))}</caption>")
-        out.append("<tr><th>Method</th>" + "".join(f"<th>{html.escape(h)}</th>" for h in _headers(t)) + "</tr>")
-        sep = False
-        for label, ref, row in _cells(t):
-            cls = []
-            if ref:
-                cls.append("ref")
-                if not sep and any(not r for _, r, _ in t.lines):
-                    cls.append("sep")
-                sep = True
-            cells = "".join(f"<td><b>{html.escape(x)}</b></td>" if b else f"<td>{html.escape(x)}</td>" for x, b in row)
-            attr = f" class=\"{' '.join(cls)}\"" if cls else ""
-            out.append(f"<tr{attr}><td>{html.escape(label)}</td>{cells}</tr>")
-        out.append("</table>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+def to_html(summary: Sequence[GroupSummary], *, scale_csv: str | Path | None = None) -> str:
+    """The static HTML page: :func:`callibench.viz.leaderboard_html.render_page`."""
+    from .viz.leaderboard_html import render_page
+
+    return render_page(summary, scale_csv=scale_csv)
 
 
 def to_csv(summary: Sequence[GroupSummary]) -> str:
@@ -529,10 +520,10 @@ FORMATS = {"md": to_markdown, "tex": to_latex, "html": to_html, "csv": to_csv}
 
 
 def render_tables(summary: Sequence[GroupSummary], fmt: str, **kw: Any) -> str:
-    """The tables in format ``fmt`` ("md", "tex", "html" or "csv"); ``kw`` goes to :func:`to_markdown`."""
+    """The tables in format ``fmt`` ("md", "tex", "html" or "csv"); ``kw`` goes to :func:`to_markdown` or :func:`to_html`."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; have {', '.join(FORMATS)}")
-    return FORMATS[fmt](summary, **kw) if fmt == "md" else FORMATS[fmt](summary)
+    return FORMATS[fmt](summary, **kw) if fmt in ("md", "html") else FORMATS[fmt](summary)
 
 
 def markdown_preamble(files: Sequence[Path], n_rows: int, base: Path | None = None) -> str:
@@ -547,15 +538,18 @@ def markdown_preamble(files: Sequence[Path], n_rows: int, base: Path | None = No
             + "".join(f"- `{n}`\n" for n in names))
 
 
-def write_all(summary: Sequence[GroupSummary], out_dir: str | Path, *, preamble: str = "") -> list[Path]:
-    """Write README.md (Markdown), leaderboard.tex, index.html and leaderboard.csv into ``out_dir``."""
+def write_all(summary: Sequence[GroupSummary], out_dir: str | Path, *, preamble: str = "",
+              scale_csv: str | Path | None = None) -> list[Path]:
+    """Write README.md (Markdown), leaderboard.tex, index.html and leaderboard.csv into ``out_dir``;
+    the page shows the scale cards of ``scale_csv`` (``callibench leaderboard --scale``) where given."""
     from .atomic import atomic_write_text
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for fmt, name in FILES.items():
-        atomic_write_text(out_dir / name, render_tables(summary, fmt, **({"preamble": preamble} if fmt == "md" else {})))
+        kw = {"md": {"preamble": preamble}, "html": {"scale_csv": scale_csv}}.get(fmt, {})
+        atomic_write_text(out_dir / name, render_tables(summary, fmt, **kw))
         paths.append(out_dir / name)
     return paths
 

@@ -94,7 +94,7 @@ def test_paper_layouts_forward_ink_trajectory_robot():
     assert "**0.50 [0.30, 0.70]**" in t4  # mean of 0.2, 0.4, 0.6, 0.8 over all four rows with a value, bold (best)
     tex, page, csv = (render_tables(summ, f) for f in ("tex", "html", "csv"))
     assert tex.count("\\begin{table}") == md.count("### ") and "RMSE (mm) $\\downarrow$" in tex
-    assert page.count("<table>") == md.count("### ")
+    assert page.count("<table class=\"lb\">") == md.count("### ")
     assert "robot.reachability" in csv and ",ur5e,100," in csv
 
 
