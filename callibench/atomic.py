@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-__all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "run_lock"]
+__all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "lock_path", "run_lock"]
 
 
 @contextlib.contextmanager
@@ -62,13 +62,26 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         f.write(text)
 
 
+LOCK_SUFFIX = ".lock"
+
+
+def lock_path(results: str | os.PathLike) -> Path:
+    """The lock file of a results file: ``<results>.lock`` beside it (e.g. ``x.jsonl.lock``)."""
+    p = Path(results)
+    return p.with_name(p.name + LOCK_SUFFIX)
+
+
 @contextlib.contextmanager
-def run_lock(folder: str | os.PathLike, results: str | os.PathLike) -> Iterator[None]:
-    """Hold an exclusive lock on ``folder`` (created if missing) while one run appends to
-    ``results``, so that two processes never write the same results file (their rows would
-    be duplicated). The lock is ``flock`` on the folder itself: no lock file is left behind,
-    and the OS releases it when the process ends, even by SIGKILL. Where ``fcntl`` does not
-    exist (Windows) nothing is locked.
+def run_lock(results: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive lock while one run appends to ``results``, so that two processes never
+    write the same results file (their rows would be duplicated).
+
+    The lock is ``flock`` on ``<results>.lock`` (:func:`lock_path`), a small file beside the
+    results file that is created once and never removed: not on the ``.predictions`` folder,
+    which a user may delete mid-run (the refusal message of a stale file suggests it) and which
+    a second process would then re-create and lock afresh; not on the results file itself, which
+    a repair replaces by rename. The OS releases the lock when the process ends, even by SIGKILL.
+    Where ``fcntl`` does not exist (Windows) nothing is locked.
 
     Raises:
         ResultsBusyError: another process holds the lock; the message names ``results`` and
@@ -81,9 +94,9 @@ def run_lock(folder: str | os.PathLike, results: str | os.PathLike) -> Iterator[
     except ImportError:  # pragma: no cover - no flock on this platform
         yield
         return
-    path = Path(folder)
-    path.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDONLY)
+    lp = lock_path(results)
+    lp.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

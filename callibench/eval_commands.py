@@ -150,14 +150,34 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split_ids_of(data: str) -> Any:
+    """(dataset, split) -> the split's ids where ``data`` holds that dataset's split, else None."""
+    from .eval.splits import load_split
+
+    cache: dict[tuple[str, str], Any] = {}
+
+    def ids(dataset: str, split: str) -> Any:
+        if (dataset, split) not in cache:
+            try:
+                src = load_split(split, data)
+                cache[dataset, split] = src.ids if src.dataset == dataset else None
+            except (ValueError, FileNotFoundError):
+                cache[dataset, split] = None
+        return cache[dataset, split]
+
+    return ids
+
+
 def _check_results(args: argparse.Namespace) -> int:
     from .eval.check import check_results
     from .leaderboard import result_files
 
     files = result_files(args.files) if all(Path(f).exists() for f in args.files) else args.files
-    problems, summary = check_results(files, check_names=not args.any_name)
+    problems, summary = check_results(files, check_names=not args.any_name,
+                                      split_ids=_split_ids_of(args.data) if args.data else None)
     for label, s in summary["runs"].items():
-        print(f"{label}: {s['n']} of {s['expected']} samples, {s['failed']} failed")
+        mf = f", {s['metric_failures']} metric failure(s)" if s.get("metric_failures") else ""
+        print(f"{label}: {s['n']} of {s['expected']} samples, {s['failed']} failed{mf}")
     if problems:
         for p in problems:
             print(f"problem: {p}")
@@ -251,6 +271,9 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("files", nargs="+", help="JSONL result files or folders of them")
     p.add_argument("--any-name", action="store_true",
                    help="do not hold file names to the <method>__<dataset>__<split>__<protocol>... pattern")
+    p.add_argument("--data", default=None, metavar="ROOT",
+                   help="data root (or font data dir) holding the rows' splits: name every sample id that is not "
+                        "in its split (without it a foreign id shows as a split_ids_hash mismatch)")
     p.set_defaults(func=_check_results)
 
     p = root.add_parser("methods", help="list registered methods", description="List built-in and entry-point methods.")

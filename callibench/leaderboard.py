@@ -9,7 +9,11 @@ shards of one run merge here (the loader takes every file; a sample present twic
 error). Each cell is the mean over the samples where the value applies with a seeded
 percentile-bootstrap 95% interval of the mean; every line shows ``n`` (samples with a row,
 "n of N" when the run does not cover its split) and ``failed`` (rows whose load, prediction
-or render failed: they have no values and are counted, never dropped).
+or render failed: they have no values and are counted, never dropped). A metric that failed
+on rows that did not fail as a whole (its ``metric_errors`` entry, a null without a reason, a
+NaN or a value outside the metric's declared range) is counted per metric: its cell then
+shows its own ``n (failed)``, the samples its mean is over and the samples it failed on, so
+no cell averages fewer samples than it shows.
 
 Layouts (:func:`build_tables`):
 
@@ -41,7 +45,17 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .eval.results import CONSISTENT_FIELDS, group_lines, is_finite_number, line_label, read_rows, robot_info, shared_value
+from .eval.results import (
+    CONSISTENT_FIELDS,
+    group_lines,
+    is_finite_number,
+    line_label,
+    metric_value_problem,
+    metrics_not_applicable,
+    read_rows,
+    robot_info,
+    shared_value,
+)
 
 __all__ = [
     "GroupSummary",
@@ -117,6 +131,9 @@ class GroupSummary:
 
     ``stats`` is keyed by metric name, and ``robot.<field>`` for the robot fields.
     ``n_expected`` is the run's split size (``split_n`` of its rows; ``n`` when unknown).
+    ``metric_failed`` counts, per metric, the rows without a row failure on which the metric
+    applies but has no valid value (an error, a null without a reason, NaN, out of range);
+    rows with a failure are counted once in ``n_failed``.
     """
 
     dataset: str
@@ -131,6 +148,7 @@ class GroupSummary:
     n: int
     n_failed: int
     n_expected: int = 0
+    metric_failed: dict[str, int] = field(default_factory=dict)
     arm: str | None = None
     control_rate_hz: float | None = None
     subset: str | None = None
@@ -179,7 +197,9 @@ def result_files(paths: Iterable[str | Path]) -> list[Path]:
 def load_result_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     """Rows of every JSONL file (each file once; a truncated last line is dropped with a warning).
 
-    Shard files of one run are simply read together: their rows form one line each.
+    Shard files of one run are simply read together: their rows form one line each. A line
+    that is not a row (not JSON, not an object, no ``sample_id``) raises ValueError naming the
+    file and line number (:func:`~callibench.eval.results.read_rows`).
     """
     rows: list[dict[str, Any]] = []
     seen: set[Path] = set()
@@ -200,6 +220,11 @@ def _subset_statement(rows: list[dict[str, Any]]) -> str | None:
     if not isinstance(sub, dict):
         return None
     return f"subset {sub.get('name')}: {sub.get('rule')} ({sub.get('size')} of {sub.get('split_size')})"
+
+
+def _metrics_of(row: dict[str, Any]) -> dict[str, Any]:
+    m = row.get("metrics")
+    return m if isinstance(m, dict) else {}
 
 
 def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int = 0) -> list[GroupSummary]:
@@ -235,7 +260,16 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
         )
         values: dict[str, list[float]] = {}
         for name in METRICS:
-            values[name] = [float(r["metrics"][name]) for r in g if is_finite_number((r.get("metrics") or {}).get(name))]
+            values[name] = []
+            for r in g:
+                m = _metrics_of(r)
+                if name not in m and name not in (r.get("metric_versions") or {}):
+                    continue  # a metric the row's suite did not have (registered later)
+                v = m.get(name)
+                if v is not None and metric_value_problem(name, v) is None:
+                    values[name].append(float(v))
+                elif not r.get("failure") and (v is not None or name not in metrics_not_applicable(r)):
+                    gs.metric_failed[name] = gs.metric_failed.get(name, 0) + 1
         if gs.family == "robot":
             for f in ROBOT_FIELDS:
                 values[f"robot.{f}"] = [float(robot_info(r)[f]) for r in g if is_finite_number(robot_info(r).get(f))]
@@ -394,6 +428,16 @@ def _best(t: Table, gi: int, c: Column) -> str | None:
     return f"{(max(vals) if c.higher_is_better else min(vals)):.{c.digits}f}"
 
 
+def _metric_cell(g: GroupSummary, key: str, st: MetricStat | None, d: int) -> str:
+    """A value cell: mean [interval], followed by the metric's own ``n (failed)`` where the metric
+    failed on rows the line counts as scored (else the line's ``n (failed)`` holds for it)."""
+    k = g.metric_failed.get(key, 0)
+    text = "–" if st is None else _fmt(st, d)
+    if k:
+        text += f"; n {0 if st is None else st.n} ({g.n_failed + k})"
+    return text
+
+
 def _count(g: GroupSummary | None) -> str:
     if g is None:
         return "–"
@@ -412,10 +456,11 @@ def _cells(t: Table) -> list[tuple[str, bool, list[tuple[str, bool]]]]:
             row.append((_count(g), False))
             for c in cols:
                 st = g.stats.get(c.key) if g is not None else None
-                if st is None:
+                if g is None:
                     row.append(("–", False))
                 else:
-                    row.append((_fmt(st, c.digits), not ref and f"{st.mean:.{c.digits}f}" == best[(gi, c.key)]))
+                    bold = st is not None and not ref and f"{st.mean:.{c.digits}f}" == best[(gi, c.key)]
+                    row.append((_metric_cell(g, c.key, st, c.digits), bold))
         out.append((label + (" (reference)" if ref else ""), ref, row))
     return out
 
@@ -430,9 +475,12 @@ def _headers(t: Table, tex: bool = False) -> list[str]:
 
 
 def _caption(t: Table) -> str:
-    return (f"{t.caption}. Mean over samples [percentile bootstrap 95% interval]; n (failed): samples with a row "
-            "(failed ones have no values and are counted); best method value bold; references set apart"
-            + partial_note(t))
+    text = (f"{t.caption}. Mean over samples [percentile bootstrap 95% interval]; n (failed): samples with a row "
+            "(failed ones have no values and are counted); best method value bold; references set apart")
+    if any(c is not None and c.metric_failed for _, _, cells in t.lines for c in cells):
+        text += ("; a cell ending in n k (f): its mean is over k samples, the metric failed on f "
+                 "(row failures included)")
+    return text + partial_note(t)
 
 
 def partial_lines(t: Table) -> list[str]:

@@ -37,7 +37,7 @@ def _write(p, rows, tail=""):
 def test_both_shards_together_pass(shards, capsys):
     problems, summary = check_results(shards)
     assert problems == [] and summary["rows"] == 5
-    assert list(summary["runs"].values()) == [{"n": 5, "expected": 5, "failed": 0}]
+    assert list(summary["runs"].values()) == [{"n": 5, "expected": 5, "failed": 0, "metric_failures": 0}]
     assert main(["check-results", *map(str, shards)]) == 0
     assert "ok: 5 rows, 1 run(s)" in capsys.readouterr().out
 
@@ -54,12 +54,12 @@ def test_every_problem_is_listed_and_exit_1(shards, tmp_path, capsys):
     rows[0] = dict(rows[0], method_version="2")  # inconsistent version
     rows[1] = {k: v for k, v in rows[1].items() if k != "seed"}  # schema: missing field
     rows[2] = dict(rows[2], metrics=dict(rows[2]["metrics"], iou="high"))  # not a number
-    rows[3] = dict(rows[3], prediction="nowhere/x.npz", prediction_sha256=None)  # missing, no hash to vouch
+    rows[3] = dict(rows[3], prediction=f"nowhere/{rows[3]['sample_id']}.npz", prediction_sha256=None)  # missing, no hash
     _write(bad, rows, tail='{"sample_id": "cut sh')  # a truncated last line
     problems, _ = check_results([bad], check_names=False)
     text = "\n".join(problems)
     for want in ("last line has no newline", "missing field 'seed'", "metric 'iou' = 'high'",
-                 "saved prediction nowhere/x.npz is missing", "twice", "rows disagree on 'method_version'"):
+                 f"saved prediction nowhere/{rows[3]['sample_id']}.npz is missing", "twice", "rows disagree on 'method_version'"):
         assert want in text, want
     assert main(["check-results", "--any-name", str(bad)]) == 1
     out = capsys.readouterr().out

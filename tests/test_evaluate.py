@@ -326,12 +326,14 @@ def test_run_lock_is_exclusive_and_released(tmp_path):
     from callibench.atomic import run_lock
     from callibench.errors import ResultsBusyError
 
-    with run_lock(tmp_path / "p", "x.jsonl"):
+    res = tmp_path / "x.jsonl"
+    with run_lock(res):
         with pytest.raises(ResultsBusyError, match="x.jsonl is being written"):
-            with run_lock(tmp_path / "p", "x.jsonl"):
+            with run_lock(res):
                 pass
-    with run_lock(tmp_path / "p", "x.jsonl"):  # released on exit
+    with run_lock(res):  # released on exit
         pass
+    assert (tmp_path / "x.jsonl.lock").exists() and not (tmp_path / "x.predictions").exists()
 
 
 def test_resuming_into_rows_of_other_settings_is_refused(root, tmp_path):
@@ -347,3 +349,28 @@ def test_resuming_into_rows_of_other_settings_is_refused(root, tmp_path):
     with pytest.raises(ValueError, match=r"protocol_version '0' -> '1'.*another --out"):
         evaluate(get_method("skeleton"), src, ProtocolM(), out, limit=3, progress=False)
     assert out.read_bytes() == before
+
+
+def test_the_run_lock_survives_a_deleted_predictions_folder(root, tmp_path):
+    # The refusal message of a stale file suggests removing the .predictions folder; a lock held on
+    # that folder was lost when it was deleted mid-run, and a second process then appended duplicates.
+    # The lock is on <results>.lock beside the results file, so deleting the folder changes nothing.
+    import shutil
+
+    env = dict(_slow_method_env(tmp_path), SLOW_SKELETON_S="3")
+    cmd = [sys.executable, "-m", "callibench.cli", "evaluate", "--method", "slow-skeleton", "--split", "collected",
+           "--protocol", "m", "--data", str(root), "--out", str(tmp_path / "r"), "--quiet"]
+    f = tmp_path / "r" / "slow-skeleton__callibench-demo__collected__m.jsonl"
+    first = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (f.exists() and f.read_bytes().count(b"\n") >= 1):
+        time.sleep(0.05)
+    pred_dir = f.with_suffix(".predictions")
+    assert pred_dir.is_dir()
+    shutil.rmtree(pred_dir)  # deleted while the first run writes
+    second = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
+    assert first.wait(timeout=120) == 0
+    assert second.returncode == 2 and "being written by another run" in second.stderr, second.stderr
+    rows = read_rows(f)
+    assert len(rows) == 5 and len({r["sample_id"] for r in rows}) == 5
+    assert (tmp_path / "r" / (f.name + ".lock")).exists()

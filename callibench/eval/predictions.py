@@ -34,8 +34,14 @@ __all__ = [
     "save_prediction",
     "load_prediction",
     "load_saved_prediction",
+    "PREDICTION_MAX_DURATION_S",
+    "prediction_kind",
+    "check_prediction_bounds",
     "PredictionDirMethod",
 ]
+
+# A stored 6-DoF prediction of one character lasts at most this long, s (docs/evaluation.md).
+PREDICTION_MAX_DURATION_S = 600.0
 
 
 def prediction_arrays(pred: Trajectory | Centerline, rendered: np.ndarray | None = None,
@@ -124,32 +130,106 @@ def load_saved_prediction(path: str | os.PathLike) -> tuple[Trajectory | Centerl
 
 
 
-class PredictionDirMethod:
-    """Scores predictions made elsewhere: ``DIR/<sample id>.npz`` in the :func:`save_prediction`
-    format (sample ids with characters outside ``[A-Za-z0-9._-]`` use ``_`` in file names).
+def prediction_kind(path: str | os.PathLike) -> str:
+    """The ``kind`` of a saved prediction ("6dof" or "centerline") without reading its arrays
+    (ValueError when the file is not a prediction file)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kind = str(z["kind"])
+    except Exception as e:  # zip, pickle and missing-key errors of a damaged or foreign file
+        raise ValueError(f"{path}: not a callibench prediction file ({type(e).__name__}: {e})") from None
+    if kind not in ("6dof", "centerline"):
+        raise ValueError(f"{path}: prediction kind {kind!r} is neither '6dof' nor 'centerline'")
+    return kind
 
-    The output kind is read from the first file; a missing or malformed file fails that sample.
+
+def check_prediction_bounds(pred: Trajectory | Centerline, path: str | os.PathLike,
+                            max_duration_s: float = PREDICTION_MAX_DURATION_S) -> None:
+    """ValueError when a stored 6-DoF prediction breaks a documented bound: more frames than
+    :data:`~callibench.data.bounds.DEFAULT_LIMITS` ``.max_frames``, or longer than
+    ``max_duration_s`` (times in ms read as s make a 3 s character last 3000 s, which /s would
+    simulate at 240 Hz for minutes)."""
+    from ..data.bounds import DEFAULT_LIMITS
+
+    if not isinstance(pred, Trajectory) or len(pred) == 0:
+        return
+    if len(pred) > DEFAULT_LIMITS.max_frames:
+        raise ValueError(f"{path}: {len(pred)} frames, more than the bound of {DEFAULT_LIMITS.max_frames}")
+    dur = float(pred.t[-1] - pred.t[0])
+    if dur > max_duration_s:
+        raise ValueError(f"{path}: the trajectory lasts {dur:.6g} s, more than the bound of {max_duration_s:g} s "
+                         f"for one character: are the times in ms instead of s?")
+
+
+class PredictionDirMethod:
+    """Scores predictions made elsewhere: ``DIR/<prediction stem>.npz`` in the :func:`save_prediction`
+    format, the stem being the sample id where it is made of ``[A-Za-z0-9._-]``, else its
+    :func:`~callibench.eval.results.safe_name` plus an 8-hex-digit hash of the id
+    (:func:`~callibench.eval.results.prediction_stem`).
+
+    The output kind of the run is that of most readable files (each file's own ``kind``, read
+    at start; a tie is refused): a file of the other kind, a damaged, NaN, missing or
+    out-of-bounds file (:func:`check_prediction_bounds`), or a file or symlink that resolves
+    outside ``DIR`` fails that sample's row, and the run goes on.
     """
 
     version = "1"
     uses_reference = False
 
-    def __init__(self, folder: str | os.PathLike, name: str | None = None) -> None:
+    def __init__(self, folder: str | os.PathLike, name: str | None = None, *,
+                 max_duration_s: float = PREDICTION_MAX_DURATION_S) -> None:
+        from collections import Counter
+
         self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise FileNotFoundError(f"{self.folder}: no such predictions folder")
         files = sorted(self.folder.glob("*.npz"))
         if not files:
             raise FileNotFoundError(f"{self.folder}: no .npz prediction files")
         self.name = name or f"predictions:{self.folder.name}"
-        first = load_prediction(files[0])
-        self.output = "6dof" if isinstance(first, Trajectory) else "centerline"
+        self.max_duration_s = float(max_duration_s)
+        kinds: Counter[str] = Counter()
+        unreadable: list[str] = []
+        for f in files:
+            try:
+                kinds[prediction_kind(f)] += 1
+            except ValueError as e:
+                unreadable.append(str(e))
+        if not kinds:
+            raise ValueError(f"{self.folder}: none of the {len(files)} .npz files is a prediction file "
+                             f"({unreadable[0]})")
+        (top, n_top), *rest = kinds.most_common()
+        if rest and rest[0][1] == n_top:
+            raise ValueError(f"{self.folder}: as many 6-DoF as centerline prediction files ({n_top} each); "
+                             f"a run scores one kind: put the other kind in a folder of its own")
+        self.output = top
+        self.file_kinds = dict(kinds)
 
     def setup(self, device: str = "cpu") -> None:
         """Nothing to load."""
 
-    def predict(self, image: np.ndarray, canvas: Canvas, *, sample_id: str) -> Trajectory | Centerline:
-        """The stored prediction of ``sample_id``."""
-        p = self.folder / f"{safe_name(sample_id)}.npz"
-        if not p.exists():
-            raise FileNotFoundError(f"{p}: no prediction for sample {sample_id!r}")
-        return load_prediction(p)
+    def path_of(self, sample_id: str) -> Path:
+        """The prediction file of ``sample_id``; ValueError when it resolves outside the folder."""
+        from .results import prediction_stem
 
+        p = self.folder / f"{prediction_stem(sample_id)}.npz"
+        if p.is_symlink() or p.exists():
+            real, top = p.resolve(), self.folder.resolve()
+            if not real.is_relative_to(top):
+                raise ValueError(f"{p}: resolves to {real}, outside the predictions folder {top}; "
+                                 f"copy the file into the folder instead of linking it")
+        return p
+
+    def predict(self, image: np.ndarray, canvas: Canvas, *, sample_id: str) -> Trajectory | Centerline:
+        """The stored prediction of ``sample_id`` (checked against the bounds)."""
+        p = self.path_of(sample_id)
+        if not p.exists():
+            old = self.folder / f"{safe_name(sample_id)}.npz"
+            if old != p and old.exists():
+                raise FileNotFoundError(
+                    f"{p}: no prediction for sample {sample_id!r}; {old.name} has the old name, which ids that "
+                    f"differ only in characters outside [A-Za-z0-9._-] share: rename it to {p.name}")
+            raise FileNotFoundError(f"{p}: no prediction for sample {sample_id!r}")
+        pred = load_prediction(p)
+        check_prediction_bounds(pred, p, self.max_duration_s)
+        return pred

@@ -38,12 +38,14 @@ __all__ = [
     "ResultName",
     "parse_shard",
     "safe_name",
+    "prediction_stem",
     "result_filename",
     "parse_result_filename",
     "read_rows",
     "append_row",
     "ids_hash",
     "line_key",
+    "row_key_problem",
     "line_label",
     "group_lines",
     "shared_value",
@@ -52,6 +54,9 @@ __all__ = [
     "row_base",
     "refuse_other_settings",
     "encoder_version",
+    "NO_TRAJECTORY_DATASETS",
+    "metrics_not_applicable",
+    "metric_value_problem",
 ]
 
 # 3: rows record ``prediction_sha256`` (the saved prediction's content hash), so a row stays
@@ -93,6 +98,20 @@ def parse_shard(text: str) -> tuple[int, int]:
 def safe_name(name: str) -> str:
     """``name`` with every run of characters outside ``[A-Za-z0-9._-]`` replaced by ``_``."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "x"
+
+
+def prediction_stem(sample_id: str) -> str:
+    """The file stem of a sample's saved prediction: the id itself where it is made of
+    ``[A-Za-z0-9._-]`` only, else :func:`safe_name` of it plus ``-`` and 8 hex digits of the
+    SHA-256 of the id (leading dots dropped), so that ids differing only in other characters
+    (``永.png``, ``水.png``, both ``.png`` under :func:`safe_name`) never share a file."""
+    import hashlib
+
+    name = safe_name(sample_id)
+    if name == sample_id:
+        return name
+    stem = name.lstrip(".") or "id"  # never a hidden file (``永.png`` -> ``png-<hash>``)
+    return f"{stem}-{hashlib.sha256(sample_id.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
 
 
 def result_filename(method: str, dataset: str, split: str, protocol: Any, calibration: str | None,
@@ -167,7 +186,9 @@ def read_rows(path: str | os.PathLike, *, repair: bool = False) -> list[dict[str
 
     A last line without its newline (or not valid JSON) is a write cut short by a crash:
     it is dropped with a warning, and with ``repair`` the file is rewritten atomically
-    without it. An invalid line elsewhere raises ValueError (the file was edited or corrupted).
+    without it. An invalid line elsewhere, a line that is not a JSON object, or a row
+    without a text ``sample_id`` raises ValueError naming the file and line number (the file
+    was edited or corrupted; ``callibench check-results`` lists every problem).
     """
     p = Path(path)
     if not p.exists():
@@ -179,13 +200,23 @@ def read_rows(path: str | os.PathLike, *, repair: bool = False) -> list[dict[str
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
-            good.append(line)
-        except json.JSONDecodeError:
+            row = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
             if k == len(lines) - 1 and not tail:
                 tail = line  # a complete-looking last line that does not parse: same as cut short
                 break
             raise ValueError(f"{p}: line {k + 1} is not valid JSON; the file is corrupted") from None
+        if not isinstance(row, dict):
+            raise ValueError(f"{p}: line {k + 1} is a JSON {type(row).__name__}, not a row (a JSON object); "
+                             f"the file is corrupted")
+        if not isinstance(row.get("sample_id"), str):
+            raise ValueError(f"{p}: line {k + 1} has no text 'sample_id' (got {row.get('sample_id')!r:.60}); "
+                             f"the file is corrupted")
+        why = row_key_problem(row)
+        if why is not None:
+            raise ValueError(f"{p}: line {k + 1}: {why}; the file is corrupted")
+        rows.append(row)
+        good.append(line)
     if tail.strip():
         warnings.warn(f"{p}: dropping a truncated last line ({len(tail)} bytes) left by an interrupted run", stacklevel=2)
         if repair:
@@ -211,6 +242,24 @@ def robot_info(row: dict[str, Any]) -> dict[str, Any]:
     """``row["robot"]`` where it is a dict, else ``{}``."""
     v = row.get("robot")
     return v if isinstance(v, dict) else {}
+
+
+def row_key_problem(row: dict[str, Any]) -> str | None:
+    """Why a row's line identity (:func:`line_key`) cannot be read: a :data:`LINE_KEY` field that
+    is neither text nor null, or a robot row's ``robot.arm`` / ``robot.control_rate_hz`` of the
+    wrong type. None when it can."""
+    for k in LINE_KEY:
+        v = row.get(k)
+        if v is not None and not isinstance(v, str):
+            return f"field {k!r} is a JSON {type(v).__name__}, not text"
+    if row.get("protocol") == "robot":
+        rb = robot_info(row)
+        if rb.get("arm") is not None and not isinstance(rb["arm"], str):
+            return f"robot.arm is a JSON {type(rb['arm']).__name__}, not text"
+        rate = rb.get("control_rate_hz")
+        if rate is not None and not is_finite_number(rate):
+            return f"robot.control_rate_hz is {rate!r:.40}, not a finite number (Hz)"
+    return None
 
 
 def line_key(row: dict[str, Any]) -> tuple:
@@ -245,6 +294,56 @@ def shared_value(rows: Sequence[dict[str, Any]], key: str, where: str) -> Any:
 def is_finite_number(v: Any) -> bool:
     """True for an int or float (not a bool) that is finite."""
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+# Datasets whose samples have no recorded trajectory (the font script sets, the user's own images).
+NO_TRAJECTORY_DATASETS: tuple[str, ...] = ("fonts", "images")
+_TRAJ_METRICS_FALLBACK = ("xyz_cosine", "rmse", "frechet", "orientation_mae")
+
+
+def metrics_not_applicable(row: dict[str, Any]) -> set[str]:
+    """The metrics that are null *by design* in a row, known from its output kind, protocol and
+    split alone (a null anywhere else needs a recorded reason, ``metric_errors`` or ``failure``):
+
+    * every trajectory metric under /m and for Table I's forward models (no trajectory is scored),
+      and on a split without recorded trajectories (:data:`NO_TRAJECTORY_DATASETS`, or an own-image
+      folder ``images:<name>``);
+    * ``orientation_mae`` of a Centerline method (its converted trajectory has the protocol's
+      vertical brush, not the method's prediction).
+    """
+    try:
+        from ..metrics import metrics_of_kind
+
+        traj = [s.name for s in metrics_of_kind("trajectory")]
+    except ImportError:  # pragma: no cover - the metrics package is always installed
+        traj = list(_TRAJ_METRICS_FALLBACK)
+    protocol, split = str(row.get("protocol")), str(row.get("split"))
+    na: set[str] = set()
+    if (protocol in ("m", "forward") or protocol.startswith("forward:") or row.get("output_kind") == "ink"
+            or row.get("dataset") in NO_TRAJECTORY_DATASETS or split.startswith("images:")):
+        na.update(traj)
+    if row.get("output_kind") == "centerline":
+        na.add("orientation_mae")
+    return na
+
+
+def metric_value_problem(name: str, value: Any) -> str | None:
+    """Why ``value`` cannot be metric ``name``'s value (None when it can): not a number, not
+    finite, or outside the registry's declared range (with a 1e-9 relative slack for rounding)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"returned {type(value).__name__} {value!r:.60}, not a number"
+    if not math.isfinite(value):
+        return f"returned {value!r}, not a finite number"
+    from ..metrics import METRICS
+
+    spec = METRICS.get(name)
+    if spec is None:
+        return None
+    lo, hi = spec.range
+    slack = 1e-9 * max(1.0, abs(value))
+    if value < lo - slack or value > hi + slack:
+        return f"value {value:.6g} is outside the metric's declared range [{lo:g}, {hi:g}]"
+    return None
 
 
 def encoder_version() -> str | None:

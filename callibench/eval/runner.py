@@ -21,7 +21,6 @@ same context.
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -33,7 +32,17 @@ import numpy as np
 from ..methods import EvalSample, check_prediction
 from ..trajectory import Centerline, Trajectory
 from .predictions import save_prediction
-from .results import append_row, line_key, read_rows, refuse_other_settings, row_base, safe_name
+from .summary import write_run_summary
+from .results import (
+    append_row,
+    line_key,
+    metric_value_problem,
+    metrics_not_applicable,
+    prediction_stem,
+    read_rows,
+    refuse_other_settings,
+    row_base,
+)
 
 __all__ = [
     "Stage",
@@ -184,8 +193,8 @@ def stage_render(w: SampleWork, ctx: RunContext) -> None:
 
 
 def prediction_path(ctx: RunContext, sample_id: str) -> Path:
-    """``<pred_dir>/<safe sample id>.npz``."""
-    return ctx.pred_dir / f"{safe_name(sample_id)}.npz"
+    """``<pred_dir>/<prediction stem>.npz`` (:func:`~callibench.eval.results.prediction_stem`)."""
+    return ctx.pred_dir / f"{prediction_stem(sample_id)}.npz"
 
 
 def stage_save(w: SampleWork, ctx: RunContext) -> None:
@@ -198,9 +207,36 @@ def stage_save(w: SampleWork, ctx: RunContext) -> None:
 
 
 def stage_score(w: SampleWork, ctx: RunContext) -> None:
-    """Every metric of the registry that applies (see :func:`score_prediction`)."""
+    """Every metric of the registry that applies (see :func:`score_prediction`).
+
+    A metric that applies to the row (:func:`~callibench.eval.results.metrics_not_applicable`)
+    and got no value gets its reason in ``metric_errors``; when no metric at all got a value,
+    the sample fails at ``score`` with those reasons, so a row of nulls is never a silent success.
+    """
     assert w.sample is not None
     w.metrics, w.metric_errors = score_prediction(w.sample, w.rendered, ctx.method.output, w.trajectory)
+    na = metrics_not_applicable(ctx.base)
+    for name, v in w.metrics.items():
+        if v is None and name not in na and name not in w.metric_errors:
+            w.metric_errors[name] = _missing_reason(w, name)
+    if w.failure is None and not any(v is not None for v in w.metrics.values()):
+        reasons = "; ".join(f"{k}: {e}" for k, e in sorted(w.metric_errors.items())) or "no metric applies"
+        w.failure = {"stage": "score", "error": f"no metric could be scored ({reasons})"}
+
+
+def _missing_reason(w: SampleWork, name: str) -> str:
+    """Why an applicable metric has no value although it did not raise."""
+    from ..metrics import METRICS
+
+    if METRICS[name].kind == "image":
+        if w.rendered is None:
+            return "not scored: there is no render (see the row's failure)"
+        return "not scored: the sample has no ink image"
+    if w.sample is not None and w.sample.trajectory is None:
+        return "not scored: the sample has no recorded trajectory"
+    if w.trajectory is None:
+        return "not scored: the prediction was not converted to a trajectory (see the row's failure)"
+    return "returned no value (None) for a prediction it applies to"
 
 
 EVAL_STAGES: tuple[Stage, ...] = (
@@ -213,11 +249,19 @@ EVAL_STAGES: tuple[Stage, ...] = (
 )
 
 
-def _finite_or_none(v: Any) -> float | None:
+def _checked_value(name: str, v: Any) -> float | None:
+    """``v`` as a float, or ValueError naming why it is not a value of metric ``name`` (NaN, inf,
+    not a number, outside the registry's declared range). ``None`` (not applicable) passes."""
     if v is None:
         return None
-    v = float(v)
-    return v if math.isfinite(v) else None
+    if isinstance(v, (np.floating, np.integer)) and not isinstance(v, np.bool_):
+        v = float(v)
+    elif isinstance(v, np.ndarray) and v.shape == () and v.dtype.kind in "fiu":
+        v = float(v)
+    why = metric_value_problem(name, v)
+    if why is not None:
+        raise ValueError(why)
+    return float(v)
 
 
 def _metric_suite() -> tuple[list[Any], list[Any]]:
@@ -239,7 +283,9 @@ def score_prediction(sample: EvalSample, rendered: np.ndarray | None, output: st
     Image metrics compare ``rendered`` with the sample's ink; trajectory metrics compare
     ``trajectory`` with the recorded one where both exist. A Centerline's converted trajectory
     has the protocol's fixed vertical brush, so only its positions are scored (orientation
-    MAE stays null instead of scoring the protocol). One metric failing never loses the others.
+    MAE stays null instead of scoring the protocol). One metric failing never loses the others:
+    one that raises, or returns NaN, inf, a non-number or a value outside its declared range,
+    is null with its reason in the errors.
     """
     image_specs, traj_specs = _metric_suite()
     values: dict[str, float | None] = {s.name: None for s in image_specs + traj_specs}
@@ -248,14 +294,14 @@ def score_prediction(sample: EvalSample, rendered: np.ndarray | None, output: st
         for s in image_specs:
             kw = {"canvas": sample.canvas} if getattr(s, "takes_canvas", False) else {}
             try:
-                values[s.name] = _finite_or_none(s(rendered, sample.image, **kw))
+                values[s.name] = _checked_value(s.name, s(rendered, sample.image, **kw))
             except Exception as e:
                 errors[s.name] = f"{type(e).__name__}: {e}"
     if sample.trajectory is not None and trajectory is not None:
         p = trajectory if output == "6dof" else trajectory.pos
         for s in traj_specs:
             try:
-                values[s.name] = _finite_or_none(s(p, sample.trajectory))
+                values[s.name] = _checked_value(s.name, s(p, sample.trajectory))
             except Exception as e:
                 errors[s.name] = f"{type(e).__name__}: {e}"
     return values, errors
@@ -315,7 +361,7 @@ def run_rows(ctx: RunContext, out: Path, ids: Sequence[str], *, on_start: Callab
     key_of = ctx.state.get("key", line_key)  # which rows of ``out`` are this run's
     key = key_of(ctx.base)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with run_lock(ctx.pred_dir, out):
+    with run_lock(out):
         existing = read_rows(out, repair=True)
         refuse_other_settings(out, existing, ctx.base)
         done = {r["sample_id"] for r in existing if key_of(r) == key}
@@ -324,7 +370,9 @@ def run_rows(ctx: RunContext, out: Path, ids: Sequence[str], *, on_start: Callab
             on_start()
         for sid in tqdm(todo, desc=desc, disable=not progress, unit="sample"):
             append_row(out, run_sample(ctx, sid))
-    return [r for r in read_rows(out) if key_of(r) == key]
+        rows = [r for r in read_rows(out) if key_of(r) == key]
+        write_run_summary(out, rows)  # <out stem>.summary.json, under the same lock as the rows
+    return rows
 
 
 def evaluate(

@@ -296,7 +296,7 @@ def run_table1(
         for m in models:
             base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit)
             f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None)
-            locks.enter_context(run_lock(f.with_suffix(".predictions"), f))
+            locks.enter_context(run_lock(f))
             old = read_rows(f, repair=True)
             refuse_other_settings(f, old, base)
             files[m.name] = f

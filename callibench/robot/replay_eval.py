@@ -58,7 +58,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..atomic import atomic_write_text
-from ..eval.results import line_key, read_rows, result_filename, row_base, safe_name
+from ..eval.results import line_key, prediction_stem, read_rows, result_filename, row_base
 from ..eval.runner import EVAL_STAGES, RunContext, SampleWork, Stage, run_rows, stage_save
 from ..eval.splits import SplitSource
 from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, resample_for_simulation, simulate_ink
@@ -318,7 +318,7 @@ def _stage_render_executed(w: SampleWork, ctx: RunContext) -> None:
 def _stage_save_with_report(w: SampleWork, ctx: RunContext) -> None:
     """The executed trajectory with its render, and the full replay report beside it."""
     stage_save(w, ctx)
-    atomic_write_text(ctx.pred_dir / f"{safe_name(w.sample_id)}.report.json",
+    atomic_write_text(ctx.pred_dir / f"{prediction_stem(w.sample_id)}.report.json",
                       json.dumps(w.extra["_report"], indent=1, sort_keys=True) + "\n")
 
 
