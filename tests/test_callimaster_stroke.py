@@ -203,8 +203,8 @@ def test_overfit_one_batch_loss_drops_tenfold():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        first = float(loss) if first is None else first
-    assert float(loss) < first / 10, (first, float(loss))
+        first = float(loss.detach()) if first is None else first
+    assert float(loss.detach()) < first / 10, (first, float(loss.detach()))
 
 
 def test_shift_augmentation_moves_image_and_targets_together():
@@ -268,3 +268,51 @@ def test_synth_builder_counts_bad_logs_and_keeps_going(tmp_path):
     s2 = build_synth_strokes(root, "collected", image_px=32, cache=tmp_path / "cache", progress=False, max_logs=3)
     assert s2.keys == s.keys and np.array_equal(s2.images, s.images)
     shutil.rmtree(tmp_path / "cache")
+
+
+# --------------------------------------------------------------------------- committed checkpoints
+
+
+def test_committed_checkpoints_reproduce_their_reference_outputs():
+    """Predictions of the committed weights on a fixed batch (regenerate with
+    ``python -m callibench.baselines.callimaster.make_reference_outputs`` only on purpose)."""
+    from safetensors.torch import load_file
+
+    from callibench.baselines.callimaster.make_reference_outputs import REFERENCE, outputs
+
+    ref = load_file(str(REFERENCE))
+    now = outputs()
+    assert set(now) == set(ref)
+    for k in ref:
+        torch.testing.assert_close(now[k], ref[k], atol=1e-5, rtol=1e-4, msg=k)
+    for stage in ("stage2-small", "stage3-small"):
+        assert torch.all(now[f"{stage}.duration"] > 0)
+
+
+def test_stage3_loss_has_finite_gradients_through_the_frozen_surrogate():
+    from callibench.baselines.callimaster.train import make_stage3_loss
+    from callibench.baselines.callimaster.weak import weak_loss
+    from callibench.canvas import Canvas
+    from callibench.forward.surrogate import load_checkpoint
+    import callibench
+
+    from pathlib import Path
+
+    sur, _ = load_checkpoint(Path(callibench.__file__).parent / "assets" / "surrogate" / "small")
+    for p in sur.parameters():
+        p.requires_grad_(False)
+    c = torch.from_numpy(np.stack([control_poses(_stroke(60, seed=i))[0] for i in range(2)])).float().requires_grad_(True)
+    target = torch.zeros(2, 64, 64)
+    target[:, 20:30, 10:50] = 1.0
+    med = torch.from_numpy(np.stack([resample_polyline(c[i, :, :2].detach().numpy(), 32)[0] for i in range(2)])).float()
+    r = weak_loss(c, torch.tensor([0.5, 0.5]), sur, target, med, Canvas(80.0, 64), lambda_mid=0.1)
+    r["loss"].backward()
+    assert torch.isfinite(r["loss"]) and torch.isfinite(c.grad).all() and c.grad[..., :3].abs().sum() > 0
+    assert r["ink"].shape == (2, 64, 64) and float(r["mid"]) < 1.0  # the centres sit near their own path
+    assert all(p.grad is None for p in sur.parameters())  # frozen
+    # the training-loop face: a model's decode feeds the same loss
+    m = StrokePredictor(TINY, PoseNorm())
+    loss = make_stage3_loss(sur, 64, 0.1, max_frames=200)
+    out = loss(m, {"image": torch.rand(2, 32, 32), "target": target, "medians": med})
+    out["loss"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
