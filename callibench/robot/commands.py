@@ -309,9 +309,9 @@ def cmd_view(args: argparse.Namespace) -> int:
         import numpy as np
 
         from ..eval.predictions import load_prediction
-        from ..eval.results import safe_name
+        from ..eval.results import prediction_stem
 
-        pf = args.prediction / f"{safe_name(sid)}.npz" if args.prediction.is_dir() else args.prediction
+        pf = args.prediction / f"{prediction_stem(sid)}.npz" if args.prediction.is_dir() else args.prediction
         if not pf.exists():
             raise CliError(f"{pf}: no saved prediction")
         prediction = load_prediction(pf)
