@@ -59,7 +59,16 @@ def _render(pred: Any, proto: ProtocolS, cal: Any, canvas: Any, image: np.ndarra
 
 
 def _summary(label: str, method_name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
-    return _summary(label, method_name, rows)
+    """Print and return the per-stage medians and the median new / old render ratio."""
+    med = {side: {s: float(np.median([row[side][s] for row in rows])) for s in STAGES} for side in ("old", "new")}
+    ratio = float(np.median([row["new"]["render"] / row["old"]["render"] for row in rows]))
+    print(f"{label} / {method_name}: {len(rows)} samples, median s per sample (old -> new, ratio):")
+    print(f"    predict    {np.median([r['predict'] for r in rows]):8.3f}")
+    for s in STAGES:
+        o, w = med["old"][s], med["new"][s]
+        print(f"    {s:10s} {o:8.3f} -> {w:8.3f}   {w / o if o > 0 else float('nan'):6.3f}")
+    print(f"    median over samples of render new / old: {ratio:.3f}")
+    return {"label": label, "method": method_name, "n": len(rows), "median": med, "median_render_ratio": ratio, "samples": rows}
 
 
 def _best(pred: Any, proto: ProtocolS, cal: Any, canvas: Any, image: Any, engine: str, repeats: int) -> dict[str, float]:
@@ -109,15 +118,7 @@ def bench(label: str, source: Any, method_name: str, n: int, repeats: int = 1) -
         rows.append({"sample_id": sid, "predict": t_pred, "old": r["reference"], "new": r["fast"]})
         print(f"  {sid:28s} frames {int(r['fast']['frames']):6d} (air {int(r['fast']['air_frames']):5d})  render old "
               f"{r['reference']['render']:6.2f} s new {r['fast']['render']:6.2f} s  ({r['fast']['render'] / r['reference']['render']:.3f})", flush=True)
-    med = {side: {s: float(np.median([row[side][s] for row in rows])) for s in STAGES} for side in ("old", "new")}
-    ratio = float(np.median([row["new"]["render"] / row["old"]["render"] for row in rows]))
-    print(f"{label} / {method_name}: {len(rows)} samples, median s per sample (old -> new, ratio):")
-    print(f"    predict    {np.median([r['predict'] for r in rows]):8.3f}")
-    for s in STAGES:
-        o, w = med["old"][s], med["new"][s]
-        print(f"    {s:10s} {o:8.3f} -> {w:8.3f}   {w / o if o > 0 else float('nan'):6.3f}")
-    print(f"    median over samples of render new / old: {ratio:.3f}")
-    return {"label": label, "method": method_name, "n": len(rows), "median": med, "median_render_ratio": ratio, "samples": rows}
+    return _summary(label, method_name, rows)
 
 
 def main() -> int:
