@@ -48,6 +48,10 @@ class _Parser(argparse.ArgumentParser):
                 action, f"invalid choice: {value!r}{suggest(str(value), choices) or ''} (choose from {', '.join(choices)})")
 
 
+# The command line of the running main() (recorded in run summaries, callibench.eval.summary).
+INVOKED: list[str] | None = None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="callibench",
@@ -95,6 +99,15 @@ def _plain_warnings() -> Iterator[None]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 a check failed, 2 a usage or input error)."""
+    global INVOKED
+    INVOKED = ["callibench", *(sys.argv[1:] if argv is None else argv)]
+    try:
+        return _run(argv)
+    finally:
+        INVOKED = None
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
