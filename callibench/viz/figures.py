@@ -8,7 +8,32 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["plot_figures"]
+__all__ = ["plot_figures", "fit_title"]
+
+_TITLE_MARGIN_PX = 4  # kept free between the title and the figure's edge
+
+
+def _inside(fig: Any, artist: Any, renderer: Any) -> bool:
+    bb = artist.get_window_extent(renderer)
+    return bb.x0 >= _TITLE_MARGIN_PX and bb.x1 <= fig.bbox.width - _TITLE_MARGIN_PX and bb.y1 <= fig.bbox.height
+
+
+def fit_title(fig: Any, title: Any) -> None:
+    """Make a laid-out figure's suptitle fit its width: a narrow figure (one or two method
+    columns) gets the title wrapped onto as few lines as fit, and the axes moved down to make
+    room for them. A title that already fits is left as it is (the same bytes as before)."""
+    import textwrap
+
+    renderer = fig.canvas.get_renderer()
+    if _inside(fig, title, renderer):
+        return
+    text = title.get_text()
+    for width in range(len(text) - 1, 9, -1):
+        title.set_text(textwrap.fill(text, width))
+        if _inside(fig, title, renderer):
+            break
+    # Lay out again: tight_layout keeps the axes (and their titles) below the suptitle's lines.
+    fig.tight_layout()
 
 
 def _path_xy(pred: Any) -> list[np.ndarray]:
@@ -104,9 +129,10 @@ def plot_figures(rows: Sequence[dict[str, Any]], results_dir: str | Path, out_di
             ax.set_xticks([])
             ax.set_yticks([])
             ax.set_aspect("equal")
-        fig.suptitle(f"{data_label(ds, any(next(iter(v.values())).get('synthetic') for v in lines.values()))}, "
-                     f"split {sp}: /s renders, path coloured by writing progress", fontsize=8)
+        title = fig.suptitle(f"{data_label(ds, any(next(iter(v.values())).get('synthetic') for v in lines.values()))}, "
+                             f"split {sp}: /s renders, path coloured by writing progress", fontsize=8)
         fig.tight_layout()
+        fit_title(fig, title)
         out_dir.mkdir(parents=True, exist_ok=True)
         path = out_dir / f"{safe_name(ds)}__{safe_name(sp)}.png"
         fig.savefig(path, dpi=110, metadata={"Software": None})
