@@ -6,9 +6,11 @@ the paper: :func:`boundary_f`, :func:`width_profile_error`.
 Trajectory metrics (Sec. IV-D of the paper): :func:`xyz_cosine`, :func:`rmse`,
 :func:`frechet`, :func:`orientation_mae`.
 Registry: :data:`METRICS`, :func:`get_metric`, :class:`MetricSpec`.
+Accumulating over batches (numpy or torch, torchmetrics-style): :class:`ImageMetrics`.
 Exact definitions: ``docs/metrics.md``.
 """
 
+from .accumulate import ImageMetrics, MetricValue
 from .alignment import DEFAULT_N_POINTS, PreparedPaths, kabsch, prepare_paths, resample_path
 from .boundary import boundary_f
 from .enc import ENC_VERSION, EncWeightsMissing, enc
@@ -23,6 +25,8 @@ __all__ = [
     "DEFAULT_THRESHOLD",
     "ENC_VERSION",
     "EncWeightsMissing",
+    "ImageMetrics",
+    "MetricValue",
     "PSNR_CAP_DB",
     "METRICS",
     "MetricSpec",
