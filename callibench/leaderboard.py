@@ -244,7 +244,8 @@ def summarize(rows: Sequence[dict[str, Any]], *, n_boot: int = 2000, seed: int =
             values[name] = []
             for r in g:
                 m = _metrics_of(r)
-                if name not in m and name not in (r.get("metric_versions") or {}):
+                mv = r.get("metric_versions")
+                if name not in m and not (isinstance(mv, dict) and name in mv):
                     continue  # a metric the row's suite did not have (registered later)
                 v = m.get(name)
                 if v is not None and metric_value_problem(name, v) is None:

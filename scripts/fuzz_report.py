@@ -6,7 +6,10 @@
 Sets: ``crafted`` (one case per defect class of issue 14: logs, CSV, bags, archives, batches),
 ``mcap`` (the log reader: bit flips, truncation, splices, message/metadata mutations),
 ``csv`` (the CSV converter: hostile cells, rows, headers, options, byte flips), ``bag`` (the
-bag converter: ROS 2 sqlite3/mcap and ROS 1 bags with hostile values, images, byte damage).
+bag converter: ROS 2 sqlite3/mcap and ROS 1 bags with hostile values, images, byte damage);
+the evaluation side (``tests/fuzzkit_eval.py``, not in the default sets): ``eval-crafted`` (one
+case per results/prediction defect class), ``results`` (mutated result rows through
+check-results and the leaderboard), ``predictions`` (mutated ``--predictions`` files).
 Cases come from ``tests/fuzzkit.py`` with a verdict from the documented rules.
 
 Categories: *clean error* (the package's own error), *traceback* (any other exception),
@@ -46,6 +49,11 @@ def _cases(kind: str, n: int, seed: int, tmp: Path) -> list:
         return fk.csv_cases(n, seed)
     if kind == "bag":
         return fk.bag_cases(n, seed, tmp)
+    if kind in ("results", "predictions", "eval-crafted"):  # the evaluation side (tests/fuzzkit_eval.py)
+        import fuzzkit_eval as fe
+
+        return {"results": fe.results_cases, "predictions": fe.prediction_cases}[kind](n, seed, tmp) \
+            if kind != "eval-crafted" else fe.eval_crafted_cases(tmp)
     raise SystemExit(f"unknown set {kind!r}")
 
 

@@ -105,10 +105,16 @@ def load_prediction(path: str | os.PathLike) -> Trajectory | Centerline:
     try:
         with np.load(path, allow_pickle=False) as z:
             kind = str(z["kind"])
+            for key in ("t", "pos", "quat", "points", "widths") if kind in ("6dof", "centerline") else ():
+                if key in z and z[key].dtype.kind not in "fiu":
+                    raise ValueError(f"array {key!r} is {z[key].dtype} data, not numbers")
+            if "contact" in z and kind == "6dof" and z["contact"].dtype.kind not in "biu":
+                raise ValueError(f"array 'contact' is {z['contact'].dtype} data, not booleans")
             if kind == "6dof":
                 return Trajectory(z["t"], z["pos"], z["quat"], z["contact"] if "contact" in z else None)
             if kind == "centerline":
                 pts, w, off = z["points"], z["widths"], z["offsets"]
+                _check_offsets(path, pts, w, off)
                 return Centerline([pts[a:b] for a, b in zip(off[:-1], off[1:])], [w[a:b] for a, b in zip(off[:-1], off[1:])])
     except (KeyError, OSError, EOFError) as e:
         raise ValueError(f"{path}: not a callibench prediction file ({type(e).__name__}: {e})") from None
@@ -118,6 +124,19 @@ def load_prediction(path: str | os.PathLike) -> Trajectory | Centerline:
         raise ValueError(f"{path}: not a callibench prediction file ({type(e).__name__}: {e})") from None
     raise ValueError(f"{path}: prediction kind {kind!r} is neither '6dof' nor 'centerline'")
 
+
+
+def _check_offsets(path: Any, pts: np.ndarray, widths: np.ndarray, off: np.ndarray) -> None:
+    """The stroke index of a centerline file: ``offsets`` (K + 1,) integers from 0, increasing,
+    ending at the number of points, one width per point (else a stroke would be dropped or cut)."""
+    if off.ndim != 1 or off.dtype.kind not in "iu" or len(off) < 1:
+        raise ValueError(f"{path}: malformed prediction: offsets must be a 1-D integer array, got {off.dtype} {off.shape}")
+    n = len(pts) if pts.ndim >= 1 else -1
+    if off[0] != 0 or off[-1] != n or np.any(np.diff(off) < 1):
+        raise ValueError(f"{path}: malformed prediction: offsets {off[:6].tolist()}{'...' if len(off) > 6 else ''} must "
+                         f"start at 0, increase and end at the {n} points")
+    if widths.shape != (n,):
+        raise ValueError(f"{path}: malformed prediction: widths has shape {widths.shape}, one width per point ({n},)")
 
 
 def load_saved_prediction(path: str | os.PathLike) -> tuple[Trajectory | Centerline, np.ndarray | None, np.ndarray | None]:
