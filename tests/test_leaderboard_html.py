@@ -90,10 +90,11 @@ def test_partial_line_is_marked(tmp_path):
     f = tmp_path / src.name
     f.write_text("".join(json.dumps(r) + "\n" for r in rows))
     with pytest.warns(UserWarning, match="2 of 5"):
-        page = to_html(summarize(load_result_rows([f]), n_boot=20))
+        summ = summarize(load_result_rows([f]), n_boot=20)
+    page = to_html(summ)
     mark = "partial (fewer samples than the split): oracle/s on callibench-demo/collected: 2 of 5"
     assert f'class="partial">{mark}' in page
-    assert page.count(mark) == 2 * len(build_tables(summarize(load_result_rows([f]), n_boot=20)))  # note + caption, per table
+    assert page.count(mark) == 2 * len(build_tables(summ))  # the note and the caption of every table
 
 
 def _png_size(path: Path) -> tuple[int, int]:
