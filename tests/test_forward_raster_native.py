@@ -96,7 +96,7 @@ def test_backward_touches_only_the_footprint_window():
     ink = render_states(c, mu, sigma, F, cv, NATIVE)
     # A loss on pixels far from the footprint (the right half of the cell) has no gradient to it.
     far = ink[..., 64:].sum()
-    assert float(ink[..., 64:].max()) == 0.0
+    assert float(ink.detach()[..., 64:].max()) == 0.0
     (g,) = torch.autograd.grad(far, mu, allow_unused=True)
     assert g is None or float(g.abs().max()) == 0.0
 
