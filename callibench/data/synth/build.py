@@ -26,6 +26,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ...canvas import DEFAULT_CANVAS, Canvas
+from ...metrics.image import iou
 from ...sim import BrushParams  # the data type only
 from ...trajectory import Trajectory
 from ..mcap_io import Sample, SampleMeta, read_meta
@@ -439,7 +440,7 @@ def synth_log(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str | os
     if world.setup.world_ink:
         ink_hi = diffuse_along_fibres(ink_hi, paper_p, world.canvas.mm_per_px)
     scan = render_scan(ink_hi, cfg.canvas, scan_p, rng)
-    stats["iou"] = _iou(scan, fc.ink)
+    stats["iou"] = iou(np.asarray(scan, np.float32), np.asarray(fc.ink, np.float32))
     true = plan.trajectory
     true.contact = res.in_contact.copy()  # the world brush's own contact, as a sensor would see it
     if world.setup.measured:
@@ -491,12 +492,6 @@ def synth_sample(spec: SampleSpec, cfg: SynthConfig = SynthConfig(), data: str |
     trajectory, stats); the true trajectory is in ``synth_log(...).true``."""
     log = synth_log(spec, cfg, data, font_char=font_char)
     return log.sample, log.stats
-
-
-def _iou(scan: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
-    a, b = scan >= threshold, mask >= threshold
-    u = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / u) if u else 1.0
 
 
 MANIFEST_NAME = "synth.json"
