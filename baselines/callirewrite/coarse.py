@@ -184,9 +184,12 @@ def coarse_strokes(
     spur_px: float = float(CONFIG["spur_px"]),
     row_band: float = float(CONFIG["row_band"]),
     step_px: float = 1.0,
+    spur_radius: bool = bool(CONFIG["spur_radius"]),
 ) -> list[CoarseStroke]:
     """Ordered coarse strokes of a coverage image (H, W) in [0, 1] (1 = ink).
 
+    ``spur_radius``: a spur must also be shorter than the ink radius at its junction to be
+    pruned (True, as the committed policy was trained; False prunes by ``spur_px`` alone).
     Raises :class:`CoarseError` when there is no ink at ``threshold`` or when the skeleton is
     only isolated dots (nothing to roll a policy along). Dots beside real strokes are kept as
     one-point strokes.
@@ -216,7 +219,7 @@ def coarse_strokes(
             continue  # link between neighbouring junction pixels
         if len(path) > 1 and (free(a) != free(b)) and (junction(a) or junction(b)):
             j = a if junction(a) else b
-            if len(path) < spur_px + rad[j]:
+            if len(path) < spur_px + (rad[j] if spur_radius else 0.0):
                 continue  # spur: a short twig the thinning leaves at a corner
         kept.append(path)
     if not any(len(p) > 1 for p in kept):
