@@ -8,12 +8,14 @@ import cv2
 import numpy as np
 import pytest
 
-from callibench.baselines.callirewrite.coarse import CoarseError, radius_field, sample_field
-from callibench.baselines.callirewrite.env import OBS_SIZE, EnvParams
-from callibench.baselines.callirewrite.method import CONFIG, HERE, CalliRewriteMethod
-from callibench.baselines.callirewrite.policy import PolicyFileError, load_actor
-from callibench.canvas import Canvas
-from callibench.methods import check_prediction, get_method
+pytest.importorskip("gymnasium")  # the `callirewrite` extra
+
+from callibench.baselines.callirewrite.coarse import CoarseError, radius_field, sample_field  # noqa: E402
+from callibench.baselines.callirewrite.env import OBS_SIZE, EnvParams  # noqa: E402
+from callibench.baselines.callirewrite.method import CONFIG, HERE, CalliRewriteMethod  # noqa: E402
+from callibench.baselines.callirewrite.policy import PolicyFileError, load_actor  # noqa: E402
+from callibench.canvas import Canvas  # noqa: E402
+from callibench.methods import check_prediction, get_method  # noqa: E402
 
 POLICY = HERE / CONFIG["policy"]
 CANVAS = Canvas(80.0, 128)
