@@ -21,9 +21,11 @@ from pathlib import Path
 __all__ = ["load", "reason", "library_path"]
 
 _FLAGS = ["-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17"]
-# Per-kernel extra flags: the scan has no infinities or NaNs, so -ffast-math (vectorised exp, reassociated
-# sums) is safe there; the rasterizer compares against +inf and keeps IEEE semantics.
-_EXTRA = {"scan": ["-ffast-math"]}
+# Per-kernel extra flags. Not -ffast-math: linked into a shared object, gcc adds crtfastmath.o,
+# whose constructor sets flush-to-zero / denormals-are-zero for the whole process when the kernel
+# is loaded, changing every other float computation in it (the simulator, the metrics). The scan
+# has no infinities or NaNs, so reassociation alone (vectorised sums) is safe there.
+_EXTRA = {"scan": ["-fno-math-errno", "-fno-trapping-math", "-fno-signed-zeros", "-fassociative-math"]}
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _reasons: dict[str, str] = {}
 
