@@ -133,8 +133,10 @@ def test_replay_cli_frames(tmp_path, capsys):
     _need_gl()
     log = write_sample(tmp_path / "in.mcap", Sample(stroke(), SampleMeta(sample_id="r0", calligrapher="c", synthetic=True)))
     frames = tmp_path / "frames"
-    assert main(["replay", str(log), "--frames", str(frames), "--every", "30", "--size", "96x64", "--view", "both"]) == 0
-    report = json.loads(capsys.readouterr().out)
+    report_path = tmp_path / "report.json"
+    assert main(["replay", str(log), "--frames", str(frames), "--every", "30", "--size", "96x64", "--view", "both",
+                 "--report", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
     assert report["frames"]["steps"] == [0, 30] and report["frames"]["size_px"] == [96, 64]
     assert sorted(p.name for p in frames.iterdir()) == ["frame_00000.png", "frame_00030.png"]
     assert Image.open(frames / "frame_00030.png").size == (96, 64)
