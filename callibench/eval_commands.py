@@ -1,5 +1,5 @@
 """CLI: ``callibench evaluate``, ``callibench leaderboard``, ``callibench compare``, ``callibench check-results``,
-``callibench methods``.
+``callibench methods``, ``callibench merge-results``.
 
 Top-level imports are kept light; the commands import the harness when they run.
 """
@@ -35,17 +35,49 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not protocol.accepts(method.output):
         raise ValueError(f"method {method.name!r} outputs 6-DoF trajectories; it is scored under --protocol s only")
     shard = parse_shard(args.shard)
+    workers = parse_workers(args.workers)
     source = load_split(args.split, args.data)
     cal = getattr(protocol, "calibration", None) if method.output == "centerline" else None
     out = Path(args.out)
     if out.suffix != ".jsonl":
         out = out / result_filename(method.name, source.dataset, source.split, protocol, cal, shard)
     rows = evaluate(method, source, protocol, out, seed=args.seed, limit=args.limit, shard=shard,
-                    device=args.device, progress=not args.quiet)
+                    device=args.device, progress=not args.quiet, workers=workers)
     print(f"{method.name} /{protocol.name} on {source.dataset} {source.split}"
           f"{' (synthetic)' if source.synthetic else ''}: {out}")
     print(summarize_rows(rows))
     return 0
+
+
+def parse_workers(text: str | None) -> int:
+    """``--workers`` -> a count >= 1; None -> the default (:func:`callibench.eval.pool.default_workers`)."""
+    from .errors import CliError
+    from .eval.pool import check_workers, default_workers
+
+    try:
+        return default_workers() if text is None else check_workers(text)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+
+
+def add_workers_arg(p: argparse.ArgumentParser) -> None:
+    """The shared ``--workers N`` option."""
+    p.add_argument("--workers", default=None, metavar="N",
+                   help="worker processes the samples are mapped over (default: min(4, CPU count), or "
+                   "$CALLIBENCH_WORKERS; 1 = in this process); the rows are the same except timings")
+
+
+def _merge_results(args: argparse.Namespace) -> int:
+    from .eval.merge import merge_result_files
+
+    got = merge_result_files(args.out, args.inputs, copy_predictions=not args.no_predictions)
+    print(f"wrote {args.out}: {got['rows']} rows from {got['files']} file(s)"
+          f"{_preds_note(got)}")
+    return 0
+
+
+def _preds_note(got: dict[str, int]) -> str:
+    return f", {got['preds']} prediction file(s) into its .predictions folder" if got["preds"] else ""
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
@@ -220,7 +252,18 @@ def register(groups: dict[str, Any]) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulator seed of /s renders")
     p.add_argument("--device", default="cpu", help="passed to the method's setup()")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_workers_arg(p)
     p.set_defaults(func=_evaluate)
+
+    p = root.add_parser("merge-results", help="merge the shard files of one run into one results file",
+                        description="Merge the JSONL shard files of one run (e.g. the tasks of "
+                        "scripts/slurm_leaderboard.sh) into OUT, rows in the split's order, as one unsharded run "
+                        "writes them. Refuses rows of different settings, duplicate samples, and OUT existing.")
+    p.add_argument("out", type=Path, help="the merged .jsonl file to write (must not exist)")
+    p.add_argument("inputs", nargs="+", type=Path, help="the shard .jsonl files of one run")
+    p.add_argument("--no-predictions", action="store_true",
+                   help="do not copy the saved predictions into <OUT>.predictions (rows keep paths to the shards' own)")
+    p.set_defaults(func=_merge_results)
 
     p = root.add_parser("leaderboard", help="result rows -> the paper's tables with bootstrap 95%% intervals",
                         description="Build the leaderboard tables (Tables I-IV and all metrics) from stored result rows; "

@@ -6,10 +6,14 @@ it first.
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import pytest
+
+# CLI runs in tests stay in one process unless a test asks for --workers (callibench.eval.pool).
+os.environ.setdefault("CALLIBENCH_WORKERS", "1")
 
 
 @pytest.fixture(scope="session")

@@ -21,6 +21,7 @@ same context.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ __all__ = [
     "finish_row",
     "run_rows",
     "evaluate",
+    "setup_method",
     "summarize_rows",
 ]
 
@@ -346,13 +348,18 @@ def finish_row(w: SampleWork, ctx: RunContext) -> dict[str, Any]:
 
 
 def run_rows(ctx: RunContext, out: Path, ids: Sequence[str], *, on_start: Callable[[], None] | None = None,
-             progress: bool = True, desc: str = "") -> list[dict[str, Any]]:
+             progress: bool = True, desc: str = "", workers: int = 1,
+             setup: Callable[[RunContext], None] | None = None) -> list[dict[str, Any]]:
     """Append the row of every id of ``ids`` not yet in ``out`` for this run; return the run's rows.
 
     Under the run lock of ``out`` (:func:`callibench.atomic.run_lock`: a second writer gets
     :class:`~callibench.errors.ResultsBusyError`); rows of other settings in ``out`` are
     refused (:func:`~callibench.eval.results.refuse_other_settings`); a half-written last
     line is repaired; ``on_start`` runs once before the first new sample (method setup).
+
+    ``workers`` > 1 maps the samples over that many processes (:func:`callibench.eval.pool.pool_rows`):
+    ``setup(ctx)`` (picklable) then runs once in each worker instead of ``on_start`` here; this
+    process alone appends, in the order of ``ids``, so the file is a one-process file except timings.
     """
     from tqdm import tqdm
 
@@ -366,10 +373,21 @@ def run_rows(ctx: RunContext, out: Path, ids: Sequence[str], *, on_start: Callab
         refuse_other_settings(out, existing, ctx.base)
         done = {r["sample_id"] for r in existing if key_of(r) == key}
         todo = [s for s in ids if s not in done]
-        if todo and on_start is not None:
+        if todo and on_start is not None and not (workers > 1 and len(todo) > 1):
             on_start()
-        for sid in tqdm(todo, desc=desc, disable=not progress, unit="sample"):
-            append_row(out, run_sample(ctx, sid))
+        if workers > 1 and len(todo) > 1:
+            from .pool import pool_rows
+
+            bar = tqdm(total=len(todo), desc=desc, disable=not progress, unit="sample")
+            for _sid, row in pool_rows(ctx, todo, min(workers, len(todo)), setup):
+                append_row(out, row)
+                bar.update(1)
+            bar.close()
+        else:
+            if todo and on_start is None and setup is not None:
+                setup(ctx)
+            for sid in tqdm(todo, desc=desc, disable=not progress, unit="sample"):
+                append_row(out, run_sample(ctx, sid))
         rows = [r for r in read_rows(out) if key_of(r) == key]
         write_run_summary(out, rows)  # <out stem>.summary.json, under the same lock as the rows
     return rows
@@ -387,6 +405,7 @@ def evaluate(
     shard: tuple[int, int] = (0, 1),
     device: str = "cpu",
     progress: bool = True,
+    workers: int = 1,
 ) -> list[dict[str, Any]]:
     """Evaluate ``method`` on ``source`` under ``protocol``, appending rows to the JSONL ``out``.
 
@@ -402,6 +421,7 @@ def evaluate(
         shard: (i, n): evaluate the ids at positions i, i + n, ... of the (limited) list.
         device: passed to ``method.setup``.
         progress: show a tqdm bar.
+        workers: processes the samples are mapped over (1: this process); the rows are the same.
 
     Returns:
         Every row of this run in ``out`` after the run (old and new), in file order.
@@ -426,9 +446,14 @@ def evaluate(
     base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
                     seed=seed, shard=(i, n), limit=limit)
     ctx = RunContext(method, source, protocol, protocol, calibration, seed, pred_dir, out.parent, base, EVAL_STAGES)
-    setup = (lambda: method.setup(device)) if hasattr(method, "setup") else None
-    return run_rows(ctx, out, ids, on_start=setup, progress=progress,
+    setup = functools.partial(setup_method, device=device) if hasattr(method, "setup") else None
+    return run_rows(ctx, out, ids, setup=setup, progress=progress, workers=workers,
                     desc=f"{method.name} /{protocol.name} {source.split}")
+
+
+def setup_method(ctx: RunContext, device: str = "cpu") -> None:
+    """``ctx.method.setup(device)``: once before the first new sample, in each worker under ``--workers``."""
+    ctx.method.setup(device)
 
 
 def summarize_rows(rows: Sequence[dict[str, Any]]) -> str:

@@ -81,6 +81,22 @@ class SplitSource:
     def load(self, sample_id: str) -> EvalSample:
         return self.loader(sample_id)
 
+    def __reduce__(self) -> tuple:
+        # Worker processes (--workers) get how the split was loaded, not its loader closure, and
+        # load it again (checked against the content hash) instead of receiving every sample.
+        recipe = getattr(self, "recipe", None)
+        if recipe is None:
+            return (SplitSource, (self.split, self.dataset, self.synthetic, self.content_hash, self.ids, self.loader))
+        return (_reload_split, (recipe, self.content_hash))
+
+
+def _reload_split(recipe: tuple[str, str | None, Canvas], content_hash: str) -> SplitSource:
+    src = load_split(*recipe)
+    if src.content_hash != content_hash:
+        raise ValueError(f"split {recipe[0]!r} changed on disk while it was being evaluated "
+                         f"(content hash {content_hash}, now {src.content_hash}); rerun the evaluation")
+    return src
+
 
 def demo_data_root() -> Path:
     """The 15-log demo root (:mod:`callibench.data.demo`, synthetic): ``<data dir>/demo``, written on first use.
@@ -282,8 +298,11 @@ def load_split(split: str, data: str | os.PathLike | None = None, canvas: Canvas
     """
     p = Path(split)
     if p.is_dir():
-        return load_image_folder(p, canvas)
-    if split in FONT_SCRIPTS:
-        return _font_split(split, data, canvas)
-    root = Path(data) if data is not None else default_data_root()
-    return _callitraj_split(root, split)
+        src = load_image_folder(p, canvas)
+    elif split in FONT_SCRIPTS:
+        src = _font_split(split, data, canvas)
+    else:
+        src = _callitraj_split(Path(data) if data is not None else default_data_root(), split)
+    src.recipe = (str(p.resolve()) if p.is_dir() else split,  # type: ignore[attr-defined]
+                  None if data is None else str(Path(data).resolve()), canvas)
+    return src

@@ -45,6 +45,11 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--seed", type=int, default=0, help="with --method: simulator seed of the /s renders")
     p.add_argument("--device", default="cpu", help="with --method: passed to the method's setup()")
     p.add_argument("--quiet", action="store_true", help="with --method: no progress bar")
+    p.add_argument("--shard", default="0/1", help="with --method: i/n, replay every n-th sample of the subset "
+                   "starting at i (merge the shard files with `callibench merge-results`)")
+    p.add_argument("--workers", default=None, metavar="N",
+                   help="with --method: worker processes the samples are mapped over (default: min(4, CPU count), "
+                   "or $CALLIBENCH_WORKERS; 1 = in this process); the rows are the same except timings")
     p.add_argument("--robot", default="builtin", help=ROBOT_HELP)
     p.add_argument("--out", type=Path, default=None,
                    help="LOG form: write the executed trajectory as a CalliTraj log here. --method form: "
@@ -122,7 +127,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         if args.frames is not None:
             raise CliError("--frames applies to the LOG.mcap form (render one replay)")
         return _cmd_replay_method(args)
-    given = [f for f in ("split", "data", "limit") if getattr(args, f) is not None]
+    given = [f for f in ("split", "data", "limit", "workers") if getattr(args, f) is not None]
+    given += ["shard"] if args.shard != "0/1" else []
     if given:
         raise CliError(f"--{given[0]} applies to the --method form only")
     return _cmd_replay_log(args)
@@ -149,6 +155,11 @@ def _cmd_replay_method(args: argparse.Namespace) -> int:
     from .ik import IKParams
     from .replay_eval import RobotProtocol, replay_evaluate, robot_result_filename, summarize_robot_rows
 
+    from ..eval.results import parse_shard
+    from ..eval_commands import parse_workers
+
+    shard = parse_shard(args.shard)
+    workers = parse_workers(args.workers)
     method = get_method(args.method)
     protocol = RobotProtocol(robot=args.robot, ik=IKParams(control_rate_hz=args.control_rate),
                              exec=ExecParams(physics_rate_hz=args.physics_rate))
@@ -156,9 +167,9 @@ def _cmd_replay_method(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out is not None else Path(DEFAULT_RUNS)
     if out.suffix != ".jsonl":
         cal = protocol.calibration if method.output == "centerline" else None
-        out = out / robot_result_filename(method.name, source.dataset, source.split, protocol, cal)
+        out = out / robot_result_filename(method.name, source.dataset, source.split, protocol, cal, shard)
     rows = replay_evaluate(method, source, out, protocol, subset=args.subset, seed=args.seed, limit=args.limit,
-                           device=args.device, progress=not args.quiet)
+                           shard=shard, device=args.device, progress=not args.quiet, workers=workers)
     print(f"{method.name} /robot on {source.dataset} {source.split}{' (synthetic)' if source.synthetic else ''}: {out}")
     print(summarize_rows(rows))
     print(summarize_robot_rows(rows))

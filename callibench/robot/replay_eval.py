@@ -49,6 +49,7 @@ rows of other robot settings into the same file.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import asdict, dataclass, field
@@ -181,11 +182,12 @@ def subset_info(subset: str, source: SplitSource) -> tuple[list[str], dict[str, 
     return ids, {"name": subset, "rule": rule, "size": len(ids), "split_size": len(source.ids)}
 
 
-def robot_result_filename(method: str, dataset: str, split: str, protocol: RobotProtocol, calibration: str | None) -> str:
-    """``<method>__<dataset>__<split>__robot[__<calibration>][__<arm>].jsonl``: the results
+def robot_result_filename(method: str, dataset: str, split: str, protocol: RobotProtocol, calibration: str | None,
+                          shard: tuple[int, int] = (0, 1)) -> str:
+    """``<method>__<dataset>__<split>__robot[__<calibration>][__<arm>][__shard-i-of-n].jsonl``: the results
     file name (:func:`callibench.eval.results.result_filename`), with the arm unless it is the built-in one."""
     return result_filename(method, dataset, split, protocol, calibration,
-                           arm=None if protocol.robot == "builtin" else protocol.robot)
+                           arm=None if protocol.robot == "builtin" else protocol.robot, shard=shard)
 
 
 def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotProtocol, subset: dict[str, Any]) -> dict[str, Any]:
@@ -228,8 +230,10 @@ def replay_evaluate(
     predictions_dir: str | os.PathLike | None = None,
     seed: int = 0,
     limit: int | None = None,
+    shard: tuple[int, int] = (0, 1),
     device: str = "cpu",
     progress: bool = True,
+    workers: int = 1,
 ) -> list[dict[str, Any]]:
     """Run ``method`` on ``subset`` of ``source``, replay each output on the arm, score the executed ink.
 
@@ -244,8 +248,11 @@ def replay_evaluate(
             replay reports (``.report.json``) go (default ``<out>.predictions``).
         seed: simulator seed of the /s renders.
         limit: stop after the first ``limit`` ids of the subset (rows still state the subset).
+        shard: (i, n): only the ids at positions i, i + n, ... of the (limited) subset
+            (``callibench merge-results`` puts the shard files back together).
         device: passed to ``method.setup``.
         progress: show a tqdm bar.
+        workers: processes the samples are mapped over (1: this process); the rows are the same.
 
     Returns:
         Every row of this run key and these robot settings in ``out`` after the run, in file order.
@@ -256,14 +263,17 @@ def replay_evaluate(
     """
     protocol = protocol if protocol is not None else RobotProtocol()
     subset_ids, subset_row = subset_info(subset, source)
-    ids = subset_ids[:limit] if limit is not None else subset_ids
+    i, n = shard
+    if not 0 <= i < n:
+        raise ValueError(f"shard must satisfy 0 <= i < n, got {i}/{n}")
+    ids = (subset_ids[:limit] if limit is not None else list(subset_ids))[i::n]
     out = Path(out)
     pred_dir = Path(predictions_dir) if predictions_dir is not None else out.with_suffix(".predictions")
     calibration_name = protocol.calibration if method.output == "centerline" else None
     calibration = load_calibration(protocol.calibration, protocol.brush) if calibration_name else None
     # split_n / split_ids_hash describe the subset: a robot run never covers more, so its coverage check sees it complete.
     base = row_base(method, source, protocol, calibration_name=calibration_name, calibration=calibration,
-                    seed=seed, limit=limit, covered_ids=subset_ids)
+                    seed=seed, shard=(i, n), limit=limit, covered_ids=subset_ids)
     existing = [r for r in read_rows(out) if _run_key(r) == _run_key(base)]
     other = sorted({r.get("protocol_hash") for r in existing} - {base["protocol_hash"]})
     if other:
@@ -275,12 +285,15 @@ def replay_evaluate(
                      ROBOT_STAGES, timing_keys=("predict_s", "convert_s", "replay_s", "render_s", "metrics_s"),
                      save_input=False, state={"subset": subset_row, "finish": _robot_row_fields, "key": _run_key})
 
-    def start() -> None:
-        if hasattr(method, "setup"):
-            method.setup(device)
-        ctx.state["scene"] = protocol.build_scene()
+    return run_rows(ctx, out, ids, setup=functools.partial(_robot_setup, device=device), progress=progress,
+                    workers=workers, desc=f"{method.name} /robot {source.split}")
 
-    return run_rows(ctx, out, ids, on_start=start, progress=progress, desc=f"{method.name} /robot {source.split}")
+
+def _robot_setup(ctx: RunContext, device: str = "cpu") -> None:
+    """Method setup and the arm's scene: once before the first new sample, in each worker under ``--workers``."""
+    if hasattr(ctx.method, "setup"):
+        ctx.method.setup(device)
+    ctx.state["scene"] = ctx.protocol.build_scene()
 
 
 def _run_key(row: dict[str, Any]) -> tuple:
