@@ -8,7 +8,7 @@ prints the table, the surrogate's drops against its teacher and its ink IoU / cl
 the particle simulator's; ``--summary`` also writes those numbers as JSON.
 
     .venv/bin/python scripts/table1_forward_models.py --data ROOT [--split collected]
-        [--checkpoint callibench/assets/surrogate/small] [--out leaderboard/results] [--limit N]
+        [--checkpoint callibench/assets/surrogate/small] [--out leaderboard/results] [--limit N] [--shard i/n]
 """
 
 from __future__ import annotations
@@ -32,9 +32,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", default="centerline,particle,surrogate", help="comma-separated forward models")
     ap.add_argument("--seed", type=int, default=0, help="particle simulator seed")
     ap.add_argument("--limit", type=int, default=None, help="first N samples of the split only")
+    ap.add_argument("--shard", default="0/1", help="i/n: every n-th sample starting at i, into its own files "
+                    "(merge them with `callibench merge-results`)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--summary", type=Path, default=None, help="also write the means and drops as JSON here")
     args = ap.parse_args(argv)
+    from callibench.eval.results import parse_shard
+
+    try:
+        shard = parse_shard(args.shard)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
     import torch
 
@@ -50,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     models = make_models(args.checkpoint, seed=args.seed, names=[m.strip() for m in args.models.split(",") if m.strip()])
     if "enc" not in METRICS:
         print("note: no 'enc' metric is registered in callibench.metrics; Table I has no Enc column", file=sys.stderr)
-    res = run_table1(root, models, args.out, split=args.split, seed=args.seed, limit=args.limit,
+    res = run_table1(root, models, args.out, split=args.split, seed=args.seed, limit=args.limit, shard=shard,
                      log=lambda s: print(s, file=sys.stderr, flush=True))
     rows = [r for rs in res["rows"].values() for r in rs]
     print(to_markdown(summarize(rows)))

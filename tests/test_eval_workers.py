@@ -175,3 +175,15 @@ def test_merge_refuses_duplicates_other_settings_and_gaps(demo_root, tmp_path):
     with pytest.raises(ValueError, match=r"has 1 of its 2 rows"):
         merge_result_files(tmp_path / "m4.jsonl", s0)
     assert not list(tmp_path.glob("m*.jsonl"))
+
+
+def test_table1_script_refuses_a_bad_shard_in_one_line(capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("table1_script", Path(__file__).resolve().parents[1]
+                                                  / "scripts" / "table1_forward_models.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--shard", "3/2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--shard" in err and "3/2" in err

@@ -261,6 +261,7 @@ def run_table1(
     split: str = "collected",
     seed: int = 0,
     limit: int | None = None,
+    shard: tuple[int, int] = (0, 1),
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Drive every model with the split's recorded trajectories; append rows to ``out_dir``.
@@ -271,6 +272,9 @@ def run_table1(
     ``.predictions`` folder beside it (the driving trajectory, the ink as ``render`` and the
     scan as ``input``, 8-bit). Every sample is loaded once for all models. A sample without
     a trajectory or a scan is a failed row (no values, counted).
+
+    ``shard`` (i, n) runs the ids at positions i, i + n, ... of the (limited) split into
+    ``..._shard-i-of-n.jsonl`` files (``callibench merge-results`` puts them back together).
 
     Returns {"rows": {model: [rows of this run]}, "pairs": per-sample IoU and clDice of the
     surrogate's saved ink against the particle simulator's (samples where both have one),
@@ -285,7 +289,10 @@ def run_table1(
     from .splits import load_split
 
     source = load_split(split, data=root)
-    ids = source.ids[:limit] if limit is not None else list(source.ids)
+    si, sn = shard
+    if not 0 <= si < sn:
+        raise ValueError(f"--shard must be i/n with 0 <= i < n, got {si}/{sn}")
+    ids = (source.ids[:limit] if limit is not None else list(source.ids))[si::sn]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = _stages()
@@ -294,8 +301,9 @@ def run_table1(
     done: dict[str, set[str]] = {}
     with ExitStack() as locks:
         for m in models:
-            base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit)
-            f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None)
+            base = row_base(m, source, m.protocol, calibration_name=None, calibration=None, seed=seed, limit=limit,
+                            shard=(si, sn))
+            f = out_dir / result_filename(m.name, source.dataset, source.split, m.protocol, None, (si, sn))
             locks.enter_context(run_lock(f))
             old = read_rows(f, repair=True)
             refuse_other_settings(f, old, base)
