@@ -68,6 +68,7 @@ BUILTIN_METHODS: dict[str, str] = {
 BASELINES: dict[str, str] = {
     "skeleton": "skeleton:SkeletonMethod",
     "callirewrite": "callirewrite:CalliRewriteMethod",
+    "ghtr": "ghtr:GHTRMethod",
 }
 BASELINES_PACKAGE = "callibench.baselines"  # where baselines/ is installed (setup.py)
 

@@ -1,0 +1,306 @@
+"""ghtr (G-HTR reimplemented): character graphs on hand-checkable shapes, labels, the decoder's
+numpy steps against the torch forward pass, the step cap, weights files, the method."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+from skimage.morphology import skeletonize
+
+from callibench.baselines.ghtr.data import FontSample
+from callibench.baselines.ghtr.evaluate import order_scores, penup_f1
+from callibench.baselines.ghtr.graph import EDGE_TYPES, KINDS, GraphConfig, GraphError, build_graph
+from callibench.baselines.ghtr.labels import stroke_times, visit_labels
+from callibench.baselines.ghtr.method import GHTRMethod, sequence_to_centerline
+from callibench.baselines.ghtr.model import GHTRNet, ModelConfig, collate, decode_greedy
+from callibench.baselines.ghtr.train import VisitData, make_loss
+from callibench.baselines.ghtr.weights import WeightsError, load_weights, save_weights
+from callibench.canvas import DEFAULT_CANVAS
+from callibench.trajectory import Centerline
+
+H = W = 256
+J, E, S, B, CT = (KINDS.index(k) for k in ("junction", "end", "sample", "branch", "contour"))
+
+
+def _bar() -> np.ndarray:
+    im = np.zeros((H, W), np.float32)
+    im[120:136, 40:216] = 1
+    return im
+
+
+def _L() -> np.ndarray:
+    im = np.zeros((H, W), np.float32)
+    im[40:200, 60:76] = 1
+    im[184:200, 60:200] = 1
+    return im
+
+
+def _cross() -> np.ndarray:
+    im = _bar()
+    im[40:216, 120:136] = 1
+    return im
+
+
+def _ring() -> np.ndarray:
+    yy, xx = np.mgrid[:H, :W]
+    r = np.hypot(yy - 127.5, xx - 127.5)
+    return ((r < 80) & (r > 64)).astype(np.float32)
+
+
+def _counts(g) -> dict[str, int]:
+    return {k: int(np.sum(g.kind == i)) for i, k in enumerate(KINDS)}
+
+
+def _skel_degrees(g, kind: int) -> list[int]:
+    return sorted(g.degree[: g.n_skel][g.kind[: g.n_skel] == kind].tolist())
+
+
+@pytest.mark.parametrize("name,image,junctions,ends,branches,contours", [
+    ("bar", _bar, [], [1, 1], 1, 1),
+    ("L", _L, [], [1, 1], 1, 1),
+    ("cross", _cross, [4], [1, 1, 1, 1], 4, 1),
+    ("ring", _ring, [], [], 1, 2),
+])
+def test_graph_shapes(name, image, junctions, ends, branches, contours):
+    im = image()
+    g = build_graph(im)
+    c = _counts(g)
+    assert _skel_degrees(g, J) == junctions
+    assert _skel_degrees(g, E) == ends
+    assert c["branch"] == branches
+    # every skeleton sample lies inside a branch: degree 2
+    assert set(_skel_degrees(g, S)) <= {2}
+    # sample count follows the skeleton's length at 6 px spacing (the skeleton pixel count is the
+    # independent length estimate; diagonal steps make it a lower bound of the path length)
+    n_pix = int(skeletonize(im >= 0.5).sum())
+    assert abs(g.n_skel - (n_pix / 6.0 + len(ends) + len(junctions))) <= 0.2 * n_pix / 6.0 + 3
+    # contour samples every 10 px along each boundary (perimeter from the ink's boundary pixels)
+    assert c["contour"] > 0
+    et = g.edge_type
+    ct_nodes = np.nonzero(g.kind == CT)[0]
+    # one skeleton<->contour edge per contour node, two contour edges each (closed rings)
+    sc = g.edge_index[:, et == EDGE_TYPES.index("skel_contour")]
+    assert sorted(np.bincount(sc[1], minlength=g.n_nodes)[ct_nodes].tolist()) == [1] * len(ct_nodes)
+    cc = g.edge_index[:, et == EDGE_TYPES.index("contour")]
+    assert set(np.bincount(cc[0], minlength=g.n_nodes)[ct_nodes].tolist()) == {2}
+    # rings: contour components = number of boundaries (connected components of contour edges)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    A = coo_matrix((np.ones(cc.shape[1]), (cc[0], cc[1])), shape=(g.n_nodes, g.n_nodes)).tocsr()[ct_nodes][:, ct_nodes]
+    assert connected_components(A)[0] == contours
+    # every scale-0 node is tied to a branch node
+    sc_edges = g.edge_index[:, et == EDGE_TYPES.index("scale")]
+    assert set(range(g.n_skel)) <= set(sc_edges[0].tolist())
+
+
+def test_graph_features_width_and_normals():
+    g = build_graph(_bar())
+    mid = (g.kind == S) & (np.abs(g.pos[:, 0] - 128) < 40)
+    assert mid.any()
+    # a 16 px band: 2 * dt - 1 with dt = 8 px (distance to the nearest paper pixel centre)
+    assert np.allclose(g.width[mid], 15.0)
+    ink = _bar() >= 0.5
+    ct = np.nonzero(g.kind == CT)[0]
+    nrm = g.x[ct, 5:7]
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
+    out = g.pos[ct] + 3.0 * nrm
+    inside = g.pos[ct] - 3.0 * nrm
+    sample = lambda p: ink[np.clip((p[:, 1] - 0.5).round().astype(int), 0, H - 1), np.clip((p[:, 0] - 0.5).round().astype(int), 0, W - 1)]  # noqa: E731
+    assert sample(out).mean() < 0.1 and sample(inside).mean() > 0.9
+
+
+def test_graph_bad_input_and_caps():
+    with pytest.raises(GraphError, match="no ink"):
+        build_graph(np.zeros((H, W), np.float32))
+    specks = np.zeros((H, W), np.float32)
+    specks[::6, ::6] = 1.0  # ~1,800 one-pixel specks
+    with pytest.raises(GraphError, match="specks"):
+        build_graph(specks)
+    many = np.zeros((H, W), np.float32)
+    for r in range(4, 250, 8):
+        for c in range(4, 250, 8):
+            many[r : r + 3, c : c + 3] = 1.0  # 961 dots of 9 px
+    cfg = GraphConfig()
+    g = build_graph(many, cfg)
+    assert g.n_nodes <= cfg.max_nodes
+    assert _counts(g)["branch"] <= cfg.max_components
+    with pytest.raises(ValueError, match="2-D"):
+        build_graph(np.ones(5))
+
+
+def _two_stroke_labels(g):
+    # the cross: stroke 0 left -> right along the bar, stroke 1 top -> bottom
+    s0 = np.column_stack([np.linspace(48, 208, 60), np.full(60, 128.0)])
+    s1 = np.column_stack([np.full(60, 128.0), np.linspace(48, 208, 60)])
+    return visit_labels(g, [s0, s1], [np.full(60, 16.0), np.full(60, 12.0)]), [s0, s1]
+
+
+def test_visit_labels_follow_the_medians():
+    g = build_graph(_cross())
+    lab, (s0, s1) = _two_stroke_labels(g)
+    assert lab.penup.tolist().count(1.0) == 2 and lab.penup[-1] == 1.0
+    assert np.all(np.diff(lab.stroke) >= 0) and set(lab.stroke.tolist()) == {0, 1}
+    u0 = g.pos[lab.nodes[lab.stroke == 0], 0]
+    v1 = g.pos[lab.nodes[lab.stroke == 1], 1]
+    assert np.all(np.diff(u0) > 0) and np.all(np.diff(v1) > 0)  # visited in writing direction
+    assert np.all(lab.nodes < g.n_skel) and np.all(np.diff(lab.nodes) != 0)
+    assert np.allclose(lab.widths[lab.stroke == 0], 16.0) and np.allclose(lab.widths[lab.stroke == 1], 12.0)
+    with pytest.raises(ValueError):
+        visit_labels(g, [], [])
+
+
+def test_order_scores_true_and_reversed():
+    im = _cross()
+    g = build_graph(im)
+    lab, (s0, s1) = _two_stroke_labels(g)
+    # four strokes: the two arms of each line written separately, so tau has room
+    h1, h2 = s0[:28], s0[32:]
+    v1, v2 = s1[:28], s1[32:]
+    strokes = [h1, h2, v1, v2]
+    lab = visit_labels(g, strokes, [np.full(len(s), 10.0) for s in strokes])
+    fs = FontSample("+", (im * 255).astype(np.uint8), g, lab, 4)
+    mm = lambda ss: Centerline([DEFAULT_CANVAS.px_to_mm(s) for s in ss], [np.ones(len(s)) for s in ss])  # noqa: E731
+    assert order_scores(fs, mm(strokes))["kendall_tau"] == pytest.approx(1.0)
+    assert order_scores(fs, mm(strokes))["pair_order"] == pytest.approx(1.0)
+    rev = order_scores(fs, mm(strokes[::-1]))
+    assert rev["kendall_tau"] == pytest.approx(-1.0) and rev["pair_order"] == 0.0
+    t = stroke_times(lab, np.asarray([], np.int64), 4)
+    assert np.all(t == 0.0)  # nothing visited: all tied at the end
+
+
+def test_penup_f1_matches_by_hand():
+    true = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    assert penup_f1(true, true + 1.0) == pytest.approx(1.0)
+    assert penup_f1(true, np.array([[0.0, 0.5], [50.0, 50.0]])) == pytest.approx(2 * 0.5 * (1 / 3) / (0.5 + 1 / 3))
+    assert penup_f1(true, np.zeros((0, 2))) == 0.0
+
+
+def _net(**kw) -> GHTRNet:
+    torch.manual_seed(0)
+    return GHTRNet(ModelConfig(d=16, layers=2, **kw)).eval()
+
+
+def test_numpy_decoder_matches_torch_forward():
+    net = _net(max_steps=40)
+    g = build_graph(_cross())
+    nodes, widths, pens, capped = decode_greedy(net, g)
+    assert 1 <= len(nodes) <= 40
+    gb = collate([g])
+    with torch.no_grad():
+        out = net(gb, torch.from_numpy(nodes)[None], torch.tensor(widths, dtype=torch.float32)[None],
+                  torch.tensor(pens, dtype=torch.float32)[None])
+    lg = out["logits"][0].numpy()
+    # the numpy steps chose the torch forward pass's argmax at every step
+    assert np.array_equal(lg[: len(nodes), :-1].argmax(1), nodes)
+    np.testing.assert_allclose(out["width"][0].numpy(), widths, rtol=1e-4, atol=1e-4)
+    assert np.array_equal(out["penup"][0].numpy() > 0, pens)
+    if not capped:
+        assert lg[len(nodes)].argmax() == lg.shape[1] - 1  # stop chosen after the last node
+
+
+def test_decoding_step_cap():
+    g = build_graph(_ring())
+    net = _net(max_steps=5)
+    with torch.no_grad():
+        net.stop_bias.bias.fill_(-1e6)  # never stops on its own
+    nodes, _, _, capped = decode_greedy(net, g)
+    assert capped and len(nodes) == 5
+    net2 = _net(max_steps=100000, steps_per_node=1.0)
+    with torch.no_grad():
+        net2.stop_bias.bias.fill_(-1e6)
+    nodes, _, _, capped = decode_greedy(net2, g)
+    assert capped and len(nodes) == g.n_skel + 8
+
+
+def test_sequence_to_centerline_splits_and_collapses():
+    g = build_graph(_bar())
+    order = np.argsort(g.pos[: g.n_skel, 0])
+    seq = np.concatenate([order[:5], order[4:5], order[-3:]])  # repeat, then a jump of > 24 px
+    pens = np.zeros(len(seq), bool)
+    pens[2] = True
+    cl = sequence_to_centerline(g, seq, np.full(len(seq), 10.0), pens, DEFAULT_CANVAS)
+    assert [len(s) for s in cl.strokes] == [3, 2, 3]
+    assert np.allclose(cl.widths[0], 10.0 * DEFAULT_CANVAS.mm_per_px)
+
+
+def test_training_loss_falls_on_synthetic_labels():
+    from callibench.training import LoopConfig, fit
+
+    samples = []
+    for im in (_cross(), _L()):
+        g = build_graph(im)
+        skel = np.nonzero(g.kind[: g.n_skel] != J)[0]
+        o = skel[np.lexsort((g.pos[skel, 0], g.pos[skel, 1]))]
+        lab = visit_labels(g, [g.pos[o]], [np.full(len(o), 15.0)])
+        samples.append(FontSample("x", (im * 255).astype(np.uint8), g, lab, 1))
+    torch.manual_seed(0)
+    net = GHTRNet(ModelConfig(d=16, layers=1))
+    loss = make_loss(1.0, 1.0)
+    data = VisitData(samples)
+    first = float(loss(net, data.batch(np.arange(2), 0))["ce"].detach())
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = fit(net, loss, data, LoopConfig(epochs=60, batch_size=2, lr=1e-2, progress=False), tmp, log=lambda m: None,
+                  log_every=1000)
+    last = float(loss(res.model, data.batch(np.arange(2), 0))["ce"].detach())
+    assert last < 0.5 * first
+
+
+def test_weights_roundtrip_and_refusal(tmp_path):
+    net = _net()
+    p = tmp_path / "w.safetensors"
+    save_weights(p, net, GraphConfig(), {"note": "test"})
+    back, gc, info = load_weights(p, ModelConfig(d=16, layers=2), GraphConfig())
+    assert info["note"] == "test" and gc == GraphConfig()
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, back.state_dict()[k])
+    with pytest.raises(WeightsError, match=r"model\.d: file 16, expected 64"):
+        load_weights(p, ModelConfig(), GraphConfig())
+    with pytest.raises(WeightsError, match=r"graph\.step_px"):
+        load_weights(p, ModelConfig(d=16, layers=2), GraphConfig(step_px=4.0))
+    other = tmp_path / "other.safetensors"
+    save_file({"a": torch.zeros(2)}, str(other))
+    with pytest.raises(WeightsError, match="format"):
+        load_weights(other)
+    with pytest.raises(WeightsError, match="no ghtr weights"):
+        load_weights(tmp_path / "missing.safetensors")
+    m = GHTRMethod(p)  # the method refuses a file of another config in setup
+    with pytest.raises(WeightsError, match="another config"):
+        m.setup()
+
+
+def test_method_registered_and_predicts():
+    from callibench.methods import check_prediction, get_method
+
+    m = get_method("ghtr")
+    assert isinstance(m, GHTRMethod) and m.output == "centerline"
+    m.setup()
+    for im in (_cross(), _ring()):
+        cl = m.predict(im, DEFAULT_CANVAS, sample_id="synthetic-shape")
+        assert isinstance(cl, Centerline) and len(cl) >= 1
+        check_prediction(cl, m.output)
+        assert m.last_info["steps"] <= min(1024, 3 * m.last_info["skeleton_nodes"] + 8)
+    dot = np.zeros((H, W), np.float32)
+    dot[100:104, 100:104] = 1.0
+    cl = m.predict(dot, DEFAULT_CANVAS, sample_id="dot")
+    assert len(cl) >= 1 and all(np.all(np.isfinite(s)) for s in cl.strokes)
+    with pytest.raises(GraphError):
+        m.predict(np.zeros((H, W), np.float32), DEFAULT_CANVAS, sample_id="empty")
+
+
+def test_committed_weights_reproduce_their_reference():
+    import json
+
+    from callibench.baselines.ghtr.method import CONFIG, HERE
+    from callibench.baselines.ghtr.reference import reference_outputs
+
+    ref = json.loads((HERE / "weights" / f"{CONFIG['config']}_reference.json").read_text())
+    got = reference_outputs(GHTRMethod())
+    for name, r in ref["outputs"].items():
+        assert got[name]["nodes"] == r["nodes"], name
+        assert got[name]["penup"] == r["penup"] and got[name]["capped"] == r["capped"]
+        np.testing.assert_allclose(got[name]["widths_px"], r["widths_px"], atol=1e-4)
