@@ -367,20 +367,68 @@ _WRITE = (
 )
 
 
+_WRITE_FONT = (
+    "import sys\n"
+    "from callibench.data.synth import SampleSpec, SynthConfig, synth_log\n"
+    "synth_log(SampleSpec(0, 'synth-reg01', sys.argv[2]), SynthConfig(seed=0)).write(sys.argv[1])\n"
+)
+RUNS = 3  # a last-bit race flips at random: two agreeing runs proved nothing (issue 16 build)
+
+
+def _bytes_in_processes(tmp_path: Path, code: str, *args: str) -> list[bytes]:
+    root = Path(__file__).resolve().parents[1]
+    outs = []
+    for i in range(RUNS):
+        p = tmp_path / f"{i}.mcap"
+        env = dict(os.environ, PYTHONHASHSEED=str(100 + i))
+        r = subprocess.run([sys.executable, "-c", code, str(p), *args], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(p.read_bytes())
+    return outs
+
+
 @pytest.mark.parametrize("gap", ["all", "measurement"])
 def test_same_seed_same_bytes_across_processes(tmp_path, gap):
     if gap == "measurement":
         pytest.importorskip("callibench.sim")
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONHASHSEED="123")
-    outs = []
-    for i in range(2):
-        p = tmp_path / f"{i}.mcap"
-        env["PYTHONHASHSEED"] = str(100 + i)
-        r = subprocess.run([sys.executable, "-c", _WRITE, str(p), gap], cwd=root, env=env, capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, r.stderr[-2000:]
-        outs.append(p.read_bytes())
-    assert outs[0] == outs[1]
+    outs = _bytes_in_processes(tmp_path, _WRITE, gap)
+    assert all(o == outs[0] for o in outs[1:])
+
+
+def test_stroke_data_sample_same_bytes_across_processes(tmp_path):
+    # The stand-in centerline above skips the stroke data's width measurement, which is
+    # where the builder's last-bit differences came from (the first character of the seed-0
+    # plan, 篓, differed in about half of the runs); this builds from the stroke data.
+    _stroke_data()
+    outs = _bytes_in_processes(tmp_path, _WRITE_FONT, "\u7bd3")
+    assert all(o == outs[0] for o in outs[1:])
+
+
+def test_stroke_widths_are_exact_and_independent_of_memory_layout():
+    # Font widths feed every depth of the planner; the distance transform behind them must
+    # give the same bits wherever numpy puts its buffers (OpenCV's IPP path did not: about a
+    # third of these calls differed in the last bit). Reference: scipy's exact EDT.
+    _stroke_data()
+    import cv2
+    from scipy.ndimage import distance_transform_edt
+
+    from callibench.canvas import DEFAULT_CANVAS as c
+    from callibench.data.fontdata.strokes import _SS, _exact_distance, fill_contours_px, stroke_outlines_mm
+
+    outlines, _ = stroke_outlines_mm("\u7bd3", c)
+    ipp_before = cv2.ipp.useIPP()
+    rng, keep = np.random.default_rng(0), []
+    for contours in outlines:
+        fine = fill_contours_px([c.mm_to_px(x) * _SS for x in contours], (c.shape[0] * _SS, c.shape[1] * _SS), ss=1)
+        b = (fine > 0.5).astype(np.uint8)
+        rows, cols = np.flatnonzero(b.any(axis=1)), np.flatnonzero(b.any(axis=0))
+        crop = np.pad(b[rows[0] - 2 : rows[-1] + 3, cols[0] - 2 : cols[-1] + 3], 1)  # as the loader crops
+        ref = distance_transform_edt(crop).astype(np.float32)
+        for _ in range(4):
+            keep.append(np.empty(int(rng.integers(1, 20000)), np.uint8))  # move the next buffers around
+            got = _exact_distance(crop.copy())
+            assert got.dtype == np.float32 and np.array_equal(got, ref)
+    assert cv2.ipp.useIPP() == ipp_before  # the caller's IPP setting is restored
 
 
 def _stroke_data() -> None:

@@ -127,6 +127,24 @@ def _sample_bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1 - fy) + bot * fy
 
 
+def _exact_distance(binary: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance (H, W) float32, in samples, from each nonzero sample of the
+    uint8 ``binary`` to the nearest zero one.
+
+    OpenCV's IPP build of the precise transform returns results that differ in the last bit
+    with the buffers' memory alignment, so the same character got different widths in
+    different processes (and CalliTraj-synth different bytes); its own code path is exact
+    (equal to scipy.ndimage.distance_transform_edt) and the same bits on every machine.
+    ``setUseIPP`` is per thread in OpenCV >= 4, so this changes nothing for other threads.
+    """
+    had_ipp = cv2.ipp.useIPP()
+    cv2.ipp.setUseIPP(False)
+    try:
+        return cv2.distanceTransform(binary, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    finally:
+        cv2.ipp.setUseIPP(had_ipp)
+
+
 def _stroke_mask_and_width(
     contours_mm: list[np.ndarray], median_mm: np.ndarray, canvas: Canvas
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +164,7 @@ def _stroke_mask_and_width(
     # a fraction of the cost of the whole supersampled cell).
     r0, c0 = max(rows[0] - 2, 0), max(cols[0] - 2, 0)
     crop = np.pad(binary[r0 : rows[-1] + 3, c0 : cols[-1] + 3], 1)
-    dist = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # fine samples
+    dist = _exact_distance(crop)  # fine samples
     d = _sample_bilinear(dist, uv - np.array([c0 - 1, r0 - 1]))
     outside = (uv[:, 0] < c0) | (uv[:, 1] < r0) | (uv[:, 0] > cols[-1] + 3) | (uv[:, 1] > rows[-1] + 3)
     d[outside] = 0.0
