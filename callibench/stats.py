@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["bootstrap_ci"]
+__all__ = ["bootstrap_ci", "paired_differences"]
 
 
 def bootstrap_ci(values: Sequence[float], *, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
@@ -33,3 +33,20 @@ def bootstrap_ci(values: Sequence[float], *, n_boot: int = 2000, seed: int = 0, 
     lo, hi = np.quantile(means, [a, 1.0 - a])
     # The percentile interval of a mean always brackets it up to float rounding; clamp that.
     return mean, float(min(lo, mean)), float(max(hi, mean))
+
+
+def paired_differences(a: Sequence[float], b: Sequence[float], *, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Paired summary of ``b - a`` over the same samples: both means, the mean difference with
+    its percentile-bootstrap 95% interval (``n_boot`` resamples of the per-sample differences,
+    ``numpy.random.default_rng(seed)``), and wins / ties / losses of ``b`` over ``a`` (a tie is
+    |difference| <= 1e-9). For the methods' own held-out checks; ``callibench compare`` is the
+    command for result files.
+    """
+    d = np.asarray(b, float) - np.asarray(a, float)
+    if d.size == 0:
+        raise ValueError("paired_differences needs at least one pair")
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(axis=1)
+    return {"n": int(len(d)), "mean_a": float(np.mean(a)), "mean_b": float(np.mean(b)), "mean_diff": float(d.mean()),
+            "ci95": [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))],
+            "wins": int((d > 1e-9).sum()), "ties": int((np.abs(d) <= 1e-9).sum()), "losses": int((d < -1e-9).sum())}

@@ -73,13 +73,11 @@ def penup_f1(true_ends_mm: np.ndarray, pred_ends_mm: np.ndarray, tol_mm: float =
 
 
 def paired_bootstrap(a: np.ndarray, b: np.ndarray, n: int = 10_000, seed: int = 0) -> dict:
-    """Mean of b - a with a percentile bootstrap 95% interval and win/tie/loss counts of b over a."""
-    d = np.asarray(b, float) - np.asarray(a, float)
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, len(d), size=(n, len(d)))].mean(axis=1)
-    return {"n": int(len(d)), "mean_a": float(np.mean(a)), "mean_b": float(np.mean(b)), "mean_diff": float(d.mean()),
-            "ci95": [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))],
-            "wins": int((d > 1e-9).sum()), "ties": int((np.abs(d) <= 1e-9).sum()), "losses": int((d < -1e-9).sum())}
+    """Mean of b - a with a percentile bootstrap 95% interval and win/tie/loss counts of b over a
+    (:func:`callibench.stats.paired_differences`)."""
+    from callibench.stats import paired_differences
+
+    return paired_differences(a, b, n_boot=n, seed=seed)
 
 
 def mean_ci(v: np.ndarray, n: int = 10_000, seed: int = 0) -> list[float]:
