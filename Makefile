@@ -10,8 +10,10 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
+# The one notice left ("Editable installation": setuptools maps baselines/ under callibench with a
+# meta-path finder) is informational; it is silenced so a clean set-up prints nothing.
 setup: $(BIN)/python
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[all,dev]"
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/pip install --quiet -c constraints.txt -e ".[all,dev]"
 
 # The main job on built-in data: fetch the character data, build the small built-in
 # CalliTraj-synth configuration (cached), evaluate the built-in methods into runs/ and
