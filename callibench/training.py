@@ -66,6 +66,7 @@ __all__ = [
     "code_version",
     "lr_factor",
     "load_training_checkpoint",
+    "line_logger",
 ]
 
 CHECKPOINT_FORMAT = "callibench-train 1"
@@ -164,6 +165,20 @@ class FitResult:
     finished: bool
     resumed_from: int = 0
     config: dict[str, Any] = field(default_factory=dict)
+
+
+def line_logger(path: str | os.PathLike | None) -> Callable[[str], None]:
+    """A training script's log: each message printed with a ``[HH:MM:SS]`` stamp and, when
+    ``path`` is given, appended to that file too (flushed per line, so a killed run keeps it)."""
+
+    def log(msg: str) -> None:
+        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+        print(line, flush=True)
+        if path:
+            with open(path, "a", encoding="utf-8") as f:
+                f.write(line + "\n")
+
+    return log
 
 
 def dist_env() -> tuple[int, int, int]:

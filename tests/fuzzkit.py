@@ -753,8 +753,6 @@ def bag_case(rng: np.random.Generator, k: int, tmp: Path) -> Case:
     elif m == 13:
         pos_m[i] = pos_m[i] + 0.001
         name = "valid position change"
-    if m == 11:
-        pass
 
     def make(d: Path) -> Path:
         bag = write_bag(d / f"b{k}", kind, stamps=stamps, pos_m=pos_m, quat=quat, images=images, frames=frames)

@@ -256,14 +256,9 @@ def main(argv: list[str] | None = None) -> int:
 
         args.surrogate = str(Path(callibench.__file__).resolve().parent / "assets" / "surrogate" / "small")
     conf = load_settings(args.config)
-    logf = open(args.log, "a", encoding="utf-8") if args.log else None
+    from callibench.training import line_logger
 
-    def log(msg: str) -> None:
-        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
-        print(line, flush=True)
-        if logf:
-            logf.write(line + "\n")
-            logf.flush()
+    log = line_logger(args.log)
 
     t0 = time.time()
     if args.stage in ("2", "all"):

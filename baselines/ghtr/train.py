@@ -113,14 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     command = "python -m callibench.baselines.ghtr.train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     conf = load_settings(args.config)
     mc, tc, gc = ModelConfig.from_dict(conf["model"]), conf["train"], GraphConfig.from_dict(conf["graph"])
-    logf = open(args.log, "a", encoding="utf-8") if args.log else None
+    from callibench.training import line_logger
 
-    def log(msg: str) -> None:
-        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
-        print(line, flush=True)
-        if logf:
-            logf.write(line + "\n")
-            logf.flush()
+    log = line_logger(args.log)
 
     from callibench.training import LoopConfig, code_version, fit
 

@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from ...atomic import _current_umask
 from ..dataset import SPLIT_NAMES, load_index, load_splits
 from ..mcap_io import Sample, read_sample
 
@@ -86,7 +87,7 @@ def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterato
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
         yield stage
-        os.chmod(stage, 0o777 & ~_umask())
+        os.chmod(stage, 0o777 & ~_current_umask())  # mkdtemp makes 0700; a shared export honours the umask
         if out.exists():
             old = out.with_name(f".{out.name}.old-{os.getpid()}")
             os.replace(out, old)
@@ -97,9 +98,3 @@ def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterato
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
