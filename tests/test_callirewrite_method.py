@@ -96,7 +96,7 @@ def test_registered_and_predicts_a_centerline_with_widths_2r():
         r = np.clip(sample_field(rad, uv), 0.0, r_max)
         np.testing.assert_allclose(w, 2.0 * r * CANVAS.mm_per_px, atol=1e-9)
     cost = m.last_cost
-    cap = int(CONFIG["inference"]["max_episodes_per_stroke"])
+    cap = int(CONFIG["inference"]["max_episodes_per_stroke"]) + int(bool(CONFIG["inference"]["keep_coarse"]))
     assert 1 <= cost["episodes"] <= cap * cost["refined"]
     assert cost["steps"] <= cost["episodes"] * EnvParams().max_steps
 
@@ -118,6 +118,26 @@ def test_coarse_only_mode_is_the_zero_action():
         np.testing.assert_allclose(CANVAS.mm_to_px(pts), want, atol=1e-9)
     refined = CalliRewriteMethod().predict(img, CANVAS, sample_id="t")
     assert len(refined) == len(coarse)
+
+
+def test_keep_coarse_never_ends_worse_than_the_coarse_path_by_rec():
+    from callibench.baselines.callirewrite.env import tasks_from_image
+    from callibench.baselines.callirewrite.method import refine_tasks
+
+    tasks, _ = tasks_from_image(_two_strokes())
+    actor = load_actor(POLICY)
+    coarse, _ = refine_tasks(tasks, None, episodes=1)
+    plain, _ = refine_tasks(tasks, actor, episodes=3)
+    kept, cost = refine_tasks(tasks, actor, episodes=3, keep_coarse=True)
+    assert cost["episodes"] == 4 * len(tasks)
+    # On this image each side wins somewhere, so both branches of the choice are exercised.
+    assert any(c[2] < p[2] for c, p in zip(coarse, plain)) and any(p[2] < c[2] for c, p in zip(coarse, plain))
+    for c, p, k in zip(coarse, plain, kept):
+        # The choice is over {coarse path} + the policy's chained episodes, by rec (ties keep coarse).
+        want = c if c[2] <= p[2] else p
+        assert k[2] == min(c[2], p[2])
+        np.testing.assert_array_equal(k[0], want[0])
+        np.testing.assert_array_equal(k[1], want[1])
 
 
 def test_ring_dot_and_empty_images():

@@ -10,7 +10,9 @@ against that ink:
 
 * ``coarse``: the coarse path with the zero action (stamps on the skeleton, r from the ink);
 * ``policy``: one deterministic episode of the trained actor per coarse stroke;
-* ``refined``: the method's inference (best of up to 3 chained episodes per stroke, by rec).
+* ``best3``: best of up to 3 chained episodes per stroke, by rec (the inference of version 1);
+* ``refined``: the method's inference (version 2: ``best3`` with the coarse path as a further
+  candidate of the same choice by rec, ``keep_coarse`` in config.json).
 
 Paired differences get a percentile bootstrap 95% interval of the mean (10,000 resamples,
 seed 0) and win/tie/loss counts. The env's own canvas error ``rec`` (droplet stamps, lower is
@@ -62,8 +64,10 @@ def score_ink(ink: np.ndarray, actor, canvas: Canvas, episodes: int) -> dict[str
     if not tasks:
         return None
     out = {}
-    for name, act, eps in (("coarse", None, 1), ("policy", actor, 1), ("refined", actor, episodes)):
-        res, _ = refine_tasks(tasks, act, episodes=eps)
+    keep = bool(CONFIG["inference"]["keep_coarse"])
+    for name, act, eps, kc in (("coarse", None, 1, False), ("policy", actor, 1, False),
+                               ("best3", actor, episodes, False), ("refined", actor, episodes, keep)):
+        res, _ = refine_tasks(tasks, act, episodes=eps, keep_coarse=kc)
         out[name] = iou(render_centerline(_centerline(res, canvas), canvas), ink)
         out[name + "_rec"] = float(np.mean([rec for _, _, rec in res]))  # the env's own canvas error
     return out
@@ -84,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     canvas = Canvas(DEFAULT_CANVAS.size_mm, a.px)
     held, _ = character_pools(a.train_chars, a.chars, a.seed)
     episodes = int(CONFIG["inference"]["max_episodes_per_stroke"])
-    keys = ("coarse", "policy", "refined", "coarse_rec", "policy_rec", "refined_rec")
+    keys = ("coarse", "policy", "best3", "refined", "coarse_rec", "policy_rec", "best3_rec", "refined_rec")
     per_stroke: dict[str, list[float]] = {k: [] for k in keys}
     per_char: dict[str, list[float]] = {k: [] for k in keys}
     skipped = {"strokes": 0, "chars": 0}
@@ -107,11 +111,15 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "policy": str(a.policy), "canvas_px": a.px, "held_out_chars": len(held), "skipped": skipped,
         "seconds": round(time.time() - t0, 1), "episodes_per_stroke": episodes,
+        "keep_coarse": bool(CONFIG["inference"]["keep_coarse"]),
     }
     for part, d in (("strokes", per_stroke), ("characters", per_char)):
         report[part] = {"iou_policy_vs_coarse": paired_bootstrap(d["coarse"], d["policy"]),
+                        "iou_best3_vs_coarse": paired_bootstrap(d["coarse"], d["best3"]),
                         "iou_refined_vs_coarse": paired_bootstrap(d["coarse"], d["refined"]),
+                        "iou_refined_vs_best3": paired_bootstrap(d["best3"], d["refined"]),
                         "rec_policy_vs_coarse": paired_bootstrap(d["coarse_rec"], d["policy_rec"]),
+                        "rec_best3_vs_coarse": paired_bootstrap(d["coarse_rec"], d["best3_rec"]),
                         "rec_refined_vs_coarse": paired_bootstrap(d["coarse_rec"], d["refined_rec"])}
     text = json.dumps(report, indent=2) + "\n"
     if a.out:

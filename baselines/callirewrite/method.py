@@ -8,9 +8,12 @@ Per image:
 2. Each stroke is refined by rolling the trained SAC actor (deterministic) through the droplet
    environment (:mod:`.env`). Up to ``max_episodes_per_stroke`` (3) episodes per stroke; the
    stamp points of an episode become the path of the next, and the episode with the lowest
-   canvas error ``rec`` on the stroke's share of the ink is kept. At most ``max_strokes`` (64)
-   strokes get episodes (longest first); any others, and one-point dots, keep their coarse path.
-   So an image costs at most 64 x 3 = 192 episodes of at most 96 steps each.
+   canvas error ``rec`` on the stroke's share of the ink is kept. With ``keep_coarse`` (version
+   2, the default) the coarse path itself (one zero-action episode) is a candidate of that same
+   choice, so refinement never ends worse than its start by the environment's own objective.
+   At most ``max_strokes`` (64) strokes get episodes (longest first); any others, and one-point
+   dots, keep their coarse path. So an image costs at most 64 x (3 + 1) = 256 episodes of at
+   most 96 steps each.
 3. Output: a :class:`Centerline` in mm, strokes in the coarse order, points = the kept
    episode's stamp points, widths = 2 r (the droplet radius; the tip is not part of /m).
 
@@ -58,10 +61,13 @@ def rollout(env: DropletEnv, task: int, actor: Actor | None, path: np.ndarray | 
 
 
 def refine_tasks(
-    tasks: list[StrokeTask], actor: Actor | None, *, episodes: int, params: EnvParams = EnvParams()
+    tasks: list[StrokeTask], actor: Actor | None, *, episodes: int, params: EnvParams = EnvParams(),
+    keep_coarse: bool = False,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, float]], dict]:
-    """Refine every task: per task the best of ``episodes`` chained episodes (path updated
-    between them). Returns ([(points px, radii px, rec)], cost {episodes, steps, seconds})."""
+    """Refine every task: per task the best by ``rec`` of ``episodes`` chained episodes (path
+    updated between them) and, with ``keep_coarse``, of the coarse path (one zero-action episode,
+    the first candidate; ties keep it). Returns ([(points px, radii px, rec)], cost {episodes,
+    steps, seconds})."""
     t0 = time.perf_counter()
     if not tasks:
         return [], {"episodes": 0, "steps": 0, "seconds": 0.0}
@@ -69,6 +75,10 @@ def refine_tasks(
     out, n_ep, n_steps = [], 0, 0
     for i in range(len(tasks)):
         best, path = None, None
+        if keep_coarse and actor is not None:
+            pts, rad, rec, steps = rollout(env, i, None)
+            n_ep, n_steps = n_ep + 1, n_steps + steps
+            best = (pts, rad, rec)
         for _ in range(max(1, episodes) if actor is not None else 1):
             pts, rad, rec, steps = rollout(env, i, actor, path)
             n_ep, n_steps = n_ep + 1, n_steps + steps
@@ -109,7 +119,8 @@ class CalliRewriteMethod(Method):
         cap = int(CONFIG["inference"]["max_strokes"])
         chosen = sorted(range(len(tasks)), key=lambda i: -len(tasks[i].path))[:cap]
         refined, cost = refine_tasks([tasks[i] for i in chosen], self.actor if self.refine else None,
-                                     episodes=int(CONFIG["inference"]["max_episodes_per_stroke"]))
+                                     episodes=int(CONFIG["inference"]["max_episodes_per_stroke"]),
+                                     keep_coarse=bool(CONFIG["inference"]["keep_coarse"]))
         by_stroke = {owners[i]: r for i, r in zip(chosen, refined)}
         self.last_cost = {**cost, "strokes": len(strokes), "refined": len(chosen)}
         return _to_centerline(strokes, by_stroke, image, canvas)
