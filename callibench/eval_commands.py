@@ -240,8 +240,8 @@ def register(groups: dict[str, Any]) -> None:
                         "appended to a JSONL file (a rerun resumes). Units: mm, s.")
     p.add_argument("--method", help="registered method name (see `callibench methods`)")
     p.add_argument("--predictions", metavar="DIR", help="score predictions made elsewhere: DIR/<sample id>.npz")
-    p.add_argument("--split", required=True, help="train|val|test|collected, regular|running|cursive|clerical, "
-                   "or a folder of PNG/JPEG images")
+    p.add_argument("--split", required=True, help="train|val|test|collected, regular|running|cursive|clerical "
+                   "(scans of the script sets), regular-clean etc. (their clean renders), or a folder of PNG/JPEG images")
     p.add_argument("--protocol", default="s", help="m (draw centerlines) or s (particle simulator; default)")
     p.add_argument("--calibration", default=None, help="width -> tip-height calibration of /s for centerline methods: sim (default) or callirewrite")
     p.add_argument("--data", default=None, help="dataset root (default: the built-in data) or font data dir")

@@ -194,7 +194,7 @@ def test_failures_are_recorded_the_run_goes_on_and_the_leaderboard_counts_them(r
 def test_a_font_split_of_a_tiny_script_set_evaluates_and_checks(make_script_set, tmp_path):
     data = make_script_set("regular", n=3)
     src = load_split("regular", data)
-    assert len(src) == 3 and src.dataset == "fonts" and not src.synthetic
+    assert len(src) == 3 and src.dataset == "fonts" and src.synthetic  # simulated scans (test_font_scans.py)
     out = tmp_path / result_filename("skeleton", src.dataset, src.split, ProtocolM(), None)
     rows = evaluate(get_method("skeleton"), src, ProtocolM(), out, progress=False)
     assert len(rows) == 3 and all(r["failure"] is None and r["metrics"]["cldice"] > 0.5 for r in rows)

@@ -5,7 +5,10 @@
   configuration (24 synthetic samples, seed 0) built on first use under the data dir
   (:func:`callibench.config.data_dir`), or the demo root where the synth generator is not
   installed;
-* the font test sets ``regular``, ``running``, ``cursive``, ``clerical``
+* the font test sets ``regular``, ``running``, ``cursive``, ``clerical``: *scans* of the
+  script sets (:mod:`callibench.data.fontdata.scans`: each clean render through the seeded
+  appearance treatment; that scan is both the input and the reference ink; synthetic images,
+  labelled so), and ``regular-clean`` etc.: the clean renders themselves
   (:mod:`callibench.data.fontdata.sets`, built by ``callibench data prepare``);
 * a folder of the user's own PNG/JPEG images: any size, dark ink on light paper or the
   reverse (detected from the border and the majority class, recorded per row), cropped to
@@ -32,7 +35,9 @@ from ..hashing import files_hash
 from ..methods import EvalSample
 
 __all__ = [
+    "FONT_CLEAN_SPLITS",
     "FONT_SCRIPTS",
+    "FONT_SPLITS",
     "IMAGE_SUFFIXES",
     "SYNTH_DEFAULT_N",
     "SYNTH_DEFAULT_SEED",
@@ -48,7 +53,10 @@ __all__ = [
 
 SYNTH_DEFAULT_N = 24  # samples of the built-in CalliTraj-synth configuration
 SYNTH_DEFAULT_SEED = 0
-FONT_SCRIPTS: tuple[str, ...] = ("regular", "running", "cursive", "clerical")
+FONT_SCRIPTS: tuple[str, ...] = ("regular", "running", "cursive", "clerical")  # the scan sets
+CLEAN_SUFFIX = "-clean"
+FONT_CLEAN_SPLITS: tuple[str, ...] = tuple(s + CLEAN_SUFFIX for s in FONT_SCRIPTS)  # the clean renders
+FONT_SPLITS: tuple[str, ...] = FONT_SCRIPTS + FONT_CLEAN_SPLITS
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg")
 
 
@@ -186,10 +194,11 @@ def _callitraj_split(root: Path, split: str) -> SplitSource:
 
     splits = load_splits(root)["splits"]
     if split not in splits:
-        hint = suggest(split, sorted(splits) + list(FONT_SCRIPTS))
+        hint = suggest(split, sorted(splits) + list(FONT_SPLITS))
         raise UnknownSplitError(
-            f"unknown split {split!r}{hint} (splits of {root}: {', '.join(sorted(splits))}; font sets: "
-            f"{', '.join(FONT_SCRIPTS)}; or a folder of PNG/JPEG images)"
+            f"unknown split {split!r}{hint} (splits of {root}: {', '.join(sorted(splits))}; font sets (scans): "
+            f"{', '.join(FONT_SCRIPTS)}; their clean renders: {', '.join(FONT_CLEAN_SPLITS)}; "
+            "or a folder of PNG/JPEG images)"
         )
     ds = CalliTrajDataset(root, split)
     gens = set(ds.index["generator"].astype(str))
@@ -207,19 +216,30 @@ def _callitraj_split(root: Path, split: str) -> SplitSource:
     return SplitSource(split, dataset, synthetic, files_hash(paths.values(), root), ids, load)
 
 
-def _font_split(script: str, data: str | os.PathLike | None, canvas: Canvas) -> SplitSource:
+def _font_split(split: str, data: str | os.PathLike | None, canvas: Canvas) -> SplitSource:
+    """A script set: ``<script>`` = its scans, ``<script>-clean`` = its clean renders."""
+    from ..data.fontdata.scans import SCAN_SUBDIR, scan_seed
     from ..data.fontdata.sets import load_script_set
 
-    items = load_script_set(script, data)  # raises FileNotFoundError naming `callibench data prepare`
+    clean = split.endswith(CLEAN_SUFFIX)
+    script = split[: -len(CLEAN_SUFFIX)] if clean else split
+    # raises FileNotFoundError naming `callibench data prepare`; the scans are written on first use
+    items = load_script_set(script, data, scan=not clean)
     d = data_dir(data) / "sets" / script
     by_id = {str(i): (ch, img) for i, ch, img in items}
 
     def load(sid: str) -> EvalSample:
         ch, img = by_id[sid]
-        return EvalSample(sid, img.astype(np.float32), canvas, None, {"character": ch, "script": script})
+        meta: dict[str, Any] = {"character": ch, "script": script}
+        if not clean:
+            meta["scan"] = {"treatment": "appearance", "seed": scan_seed(sid)}
+        return EvalSample(sid, img.astype(np.float32), canvas, None, meta)
 
-    # Clerical characters are synthesised from stroke outlines, not drawn by a font.
-    return SplitSource(script, "fonts", script == "clerical", files_hash(d.glob("*.png"), d), sorted(by_id), load)
+    if clean:
+        # Clerical characters are synthesised from stroke outlines, not drawn by a font.
+        return SplitSource(split, "fonts", script == "clerical", files_hash(d.glob("*.png"), d), sorted(by_id), load)
+    sd = d / SCAN_SUBDIR  # simulated scans: synthetic images, whatever drew the clean render
+    return SplitSource(split, "fonts", True, files_hash(sd.glob("*.png"), sd), sorted(by_id), load)
 
 
 def image_to_coverage(gray: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
@@ -292,14 +312,15 @@ def load_image_folder(folder: str | os.PathLike, canvas: Canvas = DEFAULT_CANVAS
 def load_split(split: str, data: str | os.PathLike | None = None, canvas: Canvas = DEFAULT_CANVAS) -> SplitSource:
     """Resolve a split name (see the module docstring).
 
-    ``split`` is an existing folder -> own images; a font script -> that font set (``data``
-    is then the font data directory, default the callibench data dir); else a split of the
+    ``split`` is an existing folder -> own images; a font script -> that font set's scans,
+    ``<script>-clean`` -> its clean renders (``data`` is then the font data directory, default
+    the callibench data dir); else a split of the
     CalliTraj root ``data`` (default: the built-in data).
     """
     p = Path(split)
     if p.is_dir():
         src = load_image_folder(p, canvas)
-    elif split in FONT_SCRIPTS:
+    elif split in FONT_SPLITS:
         src = _font_split(split, data, canvas)
     else:
         src = _callitraj_split(Path(data) if data is not None else default_data_root(), split)

@@ -37,7 +37,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("log", type=Path, nargs="?", default=None, help="CalliTraj .mcap log (first form)")
     p.add_argument("--method", default=None, help="registered method name (second form; see `callibench methods`)")
     p.add_argument("--split", default=None, help="with --method: train|val|test|collected, "
-                   "regular|running|cursive|clerical, or a folder of PNG/JPEG images")
+                   "regular|running|cursive|clerical (scans), regular-clean etc., or a folder of PNG/JPEG images")
     p.add_argument("--data", default=None, help="with --method: dataset root (default: the built-in data) or font data dir")
     p.add_argument("--subset", default="default", choices=("default", "all"),
                    help="with --method: 'default' = the first 20 samples of the split (Table IV), or 'all'")

@@ -9,7 +9,8 @@ box, is skipped and counted against that font, and the walk goes on.
 
 Storage under ``<data>/sets/<script>/``: ``<id>.png`` (8-bit grey, dark ink on light paper),
 ``index.csv`` and ``index.json`` (one row per image), ``meta.json`` (configuration, skipped
-counts per font). ``<data>/sets/index.csv`` / ``index.json`` join every script's index. A
+counts per font), ``scan/`` (the scans of the images, :mod:`.scans`: what ``--split <script>``
+evaluates; the clean renders are the ``<script>-clean`` splits). ``<data>/sets/index.csv`` / ``index.json`` join every script's index. A
 set is written to a temporary folder and renamed into place.
 """
 
@@ -164,6 +165,9 @@ def build_script_set(
         except ValueError:
             meta = {}
         if meta.get("config") == config and all((out_dir / f).is_file() for f in meta.get("files", [])):
+            from .scans import ensure_scan_set
+
+            ensure_scan_set(out_dir)  # sets built before the scans existed get them here
             return {**meta, "rebuilt": False}
 
     cands = candidate_chars(data)
@@ -244,6 +248,9 @@ def build_script_set(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     _write_joint_index(root)
+    from .scans import ensure_scan_set
+
+    ensure_scan_set(out_dir)  # the scans the evaluated split uses (derived, remade when stale)
     return {**meta, "rebuilt": True}
 
 
@@ -283,12 +290,22 @@ def load_index(script: str | None = None, data: str | os.PathLike[str] | None = 
     return pd.read_csv(path, dtype={"char": str})
 
 
-def load_script_set(script: str, data: str | os.PathLike[str] | None = None) -> list[tuple[str, str, np.ndarray]]:
-    """One script's test set as (id, char, image) with image float32 (H, W) coverage, 1 = ink."""
+def load_script_set(script: str, data: str | os.PathLike[str] | None = None, *,
+                    scan: bool = False) -> list[tuple[str, str, np.ndarray]]:
+    """One script's test set as (id, char, image) with image float32 (H, W) coverage, 1 = ink.
+
+    ``scan=False``: the clean renders; ``scan=True``: their scans (:mod:`.scans`, written on
+    first use), the images the evaluated ``--split <script>`` uses.
+    """
     from PIL import Image
 
     df = load_index(script, data)
     d = _script_dir(data_dir(data), script)
+    if scan:
+        from .scans import load_scan_set
+
+        chars = {str(r.id): r.char for r in df.itertuples(index=False)}
+        return [(sid, chars[sid], img) for sid, img in load_scan_set(d)]
     return [(r.id, r.char, to_coverage(np.asarray(Image.open(d / r.file).convert("L"))))
             for r in df.itertuples(index=False)]
 
