@@ -69,6 +69,8 @@ BASELINES: dict[str, str] = {
     "skeleton": "skeleton:SkeletonMethod",
     "callirewrite": "callirewrite:CalliRewriteMethod",
     "ghtr": "ghtr:GHTRMethod",
+    "callimaster": "callimaster:CallimasterMethod",
+    "callimaster-stage4": "callimaster:CallimasterStage4Method",
 }
 BASELINES_PACKAGE = "callibench.baselines"  # where baselines/ is installed (setup.py)
 
