@@ -127,3 +127,56 @@ def test_replay_cli_method_form_and_usage_errors(root, tmp_path, capsys):
     assert main(["replay"]) == 2
     assert main(["replay", "--method", "oracle"]) == 2
     assert main(["replay", str(tmp_path / "x.mcap"), "--method", "oracle", "--split", "collected"]) == 2
+
+
+def test_robot_v2_inks_the_executed_path_in_the_world_not_with_s(root, tmp_path):
+    """The saved render is world_ink of the saved executed path (recomputed here through the world's
+    public API) with the fixed world calligrapher (this root is not CalliTraj-synth v2), not its /s ink."""
+    from callibench.data.synth import world_ink
+    from callibench.eval.predictions import load_saved_prediction
+    from callibench.robot.world_ink import SCRIPT_SET_CALLIGRAPHER, sheet_seed
+
+    src = load_split("collected", root)
+    rows = replay_evaluate(get_method("oracle"), src, tmp_path / "w.jsonl", proto(), seed=5, progress=False)
+    for r in rows:
+        ps = r["protocol_settings"]
+        assert r["protocol_version"] == ps["version"] == "2" and "footprint brush" in ps["ink"]["model"]
+        rb = r["robot"]
+        assert (rb["world_calligrapher"], rb["world_seed"]) == (SCRIPT_SET_CALLIGRAPHER, 0)
+        assert rb["sheet_seed"] == sheet_seed(5, r["sample_id"]) != sheet_seed(6, r["sample_id"])
+        executed, rend, _ = load_saved_prediction(tmp_path / r["prediction"])
+        want = world_ink(executed, SCRIPT_SET_CALLIGRAPHER, CANVAS, rb["sheet_seed"], dataset_seed=0)
+        assert np.abs(rend - want).max() <= 0.5 / 255 + 1e-6  # the saved render is 8-bit
+        s_ink = render(executed, ProtocolS(brush=TINY), CANVAS)
+        assert np.abs(want - s_ink).mean() > 0.005  # another brush than the /s simulator's
+        assert r["metrics"]["iou"] is not None and r["metrics"]["iou"] > 0.2
+
+
+def test_a_callitraj_synth_v2_root_gives_each_sample_its_own_world_writer(root, tmp_path):
+    import shutil
+
+    from callibench.robot.world_ink import root_world_seed, world_writer
+
+    v2 = tmp_path / "v2root"
+    shutil.copytree(root, v2)
+    assert root_world_seed(v2) is None
+    (v2 / "synth.json").write_text(json.dumps({"generator": "callibench.synth 2.0", "seed": 3}))
+    assert root_world_seed(v2) == 3
+    assert world_writer({"calligrapher": "w1"}, None) == ("world-script-sets", 0)
+    src = load_split("collected", v2)
+    assert src.root == v2
+    rows = replay_evaluate(get_method("oracle"), src, tmp_path / "v2.jsonl", proto(), limit=1, progress=False)
+    assert [(r["robot"]["world_calligrapher"], r["robot"]["world_seed"]) for r in rows] == [("w0", 3)]
+    (v2 / "synth.json").write_text(json.dumps({"generator": "callibench.synth 1.0", "seed": 3}))
+    assert root_world_seed(v2) is None  # v1 roots have no world writers: the fixed one writes
+
+
+def test_robot_rows_of_protocol_version_1_never_join_a_version_2_file(root, tmp_path):
+    src = load_split("collected", root)
+    out = tmp_path / "mix.jsonl"
+    (row,) = replay_evaluate(get_method("oracle"), src, tmp_path / "one.jsonl", proto(), limit=1, progress=False)
+    old = dict(row, protocol_version="1", protocol_hash="0" * 16,
+               protocol_settings={**row["protocol_settings"], "version": "1"})  # a v1 row of the same line
+    out.write_text(json.dumps(old) + "\n")
+    with pytest.raises(ValueError, match="other robot settings"):
+        replay_evaluate(get_method("oracle"), src, out, proto(), progress=False)

@@ -74,6 +74,7 @@ class SplitSource:
         content_hash: 16-hex-digit hash of the split's files, recorded with every row.
         ids: sample ids in evaluation order.
         loader: sample id -> :class:`EvalSample`.
+        root: the CalliTraj dataset root of a CalliTraj split (None for font sets and folders).
     """
 
     split: str
@@ -82,6 +83,7 @@ class SplitSource:
     content_hash: str
     ids: list[str]
     loader: Callable[[str], EvalSample]
+    root: Path | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -94,7 +96,8 @@ class SplitSource:
         # load it again (checked against the content hash) instead of receiving every sample.
         recipe = getattr(self, "recipe", None)
         if recipe is None:
-            return (SplitSource, (self.split, self.dataset, self.synthetic, self.content_hash, self.ids, self.loader))
+            return (SplitSource, (self.split, self.dataset, self.synthetic, self.content_hash, self.ids, self.loader,
+                                  self.root))
         return (_reload_split, (recipe, self.content_hash))
 
 
@@ -213,7 +216,7 @@ def _callitraj_split(root: Path, split: str) -> SplitSource:
         return EvalSample(sid, img, s.meta.canvas, s.trajectory,
                           {"character": s.meta.character, "script": s.meta.script, "calligrapher": s.meta.calligrapher})
 
-    return SplitSource(split, dataset, synthetic, files_hash(paths.values(), root), ids, load)
+    return SplitSource(split, dataset, synthetic, files_hash(paths.values(), root), ids, load, root)
 
 
 def _font_split(split: str, data: str | os.PathLike | None, canvas: Canvas) -> SplitSource:

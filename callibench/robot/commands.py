@@ -31,8 +31,9 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
         "`replay LOG.mcap` shows its stages on stderr, writes the full report (mm, degrees, s) to a JSON "
         "file (--report), prints a few summary lines and exits 0 when every control step was reachable, "
         "1 otherwise. `replay --method M --split S` runs the method on the "
-        "split's Table IV subset, replays each output, renders what the arm executed through /s and "
-        "appends result rows with protocol 'robot' to a JSONL file (a rerun resumes).",
+        "split's Table IV subset, replays each output, inks what the arm executed in the CalliTraj-synth "
+        "world (the sample's calligrapher's brush, ink and paper; a fixed world calligrapher for the script "
+        "sets) and appends result rows with protocol 'robot' to a JSONL file (a rerun resumes).",
     )
     p.add_argument("log", type=Path, nargs="?", default=None, help="CalliTraj .mcap log (first form)")
     p.add_argument("--method", default=None, help="registered method name (second form; see `callibench methods`)")
@@ -42,7 +43,7 @@ def register(groups: dict[str, argparse._SubParsersAction]) -> None:
     p.add_argument("--subset", default="default", choices=("default", "all"),
                    help="with --method: 'default' = the first 20 samples of the split (Table IV), or 'all'")
     p.add_argument("--limit", type=int, default=None, help="with --method: stop after the first N samples of the subset")
-    p.add_argument("--seed", type=int, default=0, help="with --method: simulator seed of the /s renders")
+    p.add_argument("--seed", type=int, default=0, help="with --method: seed of the sheets the executed paths are inked on")
     p.add_argument("--device", default="cpu", help="with --method: passed to the method's setup()")
     p.add_argument("--quiet", action="store_true", help="with --method: no progress bar")
     p.add_argument("--shard", default="0/1", help="with --method: i/n, replay every n-th sample of the subset "

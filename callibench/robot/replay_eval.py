@@ -11,16 +11,22 @@ runner's stages (:mod:`callibench.eval.runner`: load -> predict -> check -> conv
    calibration); a 6-DoF Trajectory is used as predicted;
 3. the arm replays it (:func:`callibench.robot.execute.replay`: QP differential IK at the
    control rate, MuJoCo position servos at the physics rate);
-4. the EXECUTED tip trajectory (paper frame, mm, xyzw, on the control time grid) is rendered
-   through /s (:func:`callibench.protocols.render`, i.e. resampled and passed to
-   :func:`callibench.protocols.simulate_ink`) and scored with the same metrics as any
-   prediction: image metrics against the sample's reference ink, trajectory metrics
-   against the recorded trajectory where the split has one (positions only for a
-   Centerline method, whose brush orientation is the protocol's, as under /s).
+4. the EXECUTED tip trajectory (paper frame, mm, xyzw, on the control time grid) is inked in
+   the CalliTraj-synth v2 world (:mod:`callibench.robot.world_ink`: the world brush, ink and
+   paper of the sample's calligrapher, or of one fixed, named world calligrapher for data
+   without one, such as the script sets), not by the /s simulator, and scored with the same
+   metrics as any prediction: image metrics against the sample's reference ink (the scan),
+   trajectory metrics against the recorded trajectory where the split has one (positions
+   only for a Centerline method, whose brush orientation is the protocol's, as under /s).
+
+Protocol version 2 (this one) inks in the world; version 1 rendered the executed path with
+/s. Rows of the two versions never share a line (the version is part of the settings hash,
+and a results file holding rows of other robot settings is refused).
 
 Rows have the one row schema (:mod:`callibench.eval.results`) with
-``protocol = "robot"``, ``protocol_settings`` = the /s render settings plus the arm and
-its rates (:meth:`RobotProtocol.to_dict`), the timings ``predict_s``, ``convert_s``,
+``protocol = "robot"``, ``protocol_settings`` = the /s settings used to convert Centerlines,
+the world ink (:meth:`RobotWorld.to_dict`), the arm and its rates (:meth:`RobotProtocol.to_dict`),
+the timings ``predict_s``, ``convert_s``,
 ``replay_s``, ``render_s``, ``metrics_s`` (wall s) and one extra object ``row["robot"]``
 (:data:`ROBOT_FIELDS`):
 
@@ -36,7 +42,10 @@ its rates (:meth:`RobotProtocol.to_dict`), the timings ``predict_s``, ``convert_
 * ``wall_time_s``: wall time of IK + physics, s;
 * ``arm``: arm name; ``placement``: the paper origin in the world, [x, y, z] m;
 * ``control_rate_hz``, ``physics_rate_hz``;
-* ``subset``: the sample subset the row belongs to (:func:`subset_info`).
+* ``subset``: the sample subset the row belongs to (:func:`subset_info`);
+* ``world_calligrapher``, ``world_seed``: whose world brush and ink wrote the executed path
+  and the dataset seed they were drawn with; ``sheet_seed``: the sheet's seed
+  (:func:`callibench.robot.world_ink.ink_executed`).
 
 Beside each row's saved executed trajectory (``prediction``, the :func:`save_prediction`
 format with its /s render) the full replay report is written as ``<sample id>.report.json``
@@ -62,11 +71,12 @@ from ..atomic import atomic_write_text
 from ..eval.results import line_key, prediction_stem, read_rows, result_filename, row_base
 from ..eval.runner import EVAL_STAGES, RunContext, SampleWork, Stage, run_rows, stage_save
 from ..eval.splits import SplitSource
-from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration, resample_for_simulation, simulate_ink
+from ..protocols import ProtocolS, centerline_to_trajectory, load_calibration
 from ..trajectory import Trajectory
 from .execute import ExecParams, ReplayResult, replay
 from .ik import IKParams
 from .scene import BrushTool, Placement, Scene, build_scene
+from .world_ink import RobotWorld, ink_executed, root_world_seed
 from ..hashing import json_hash
 
 __all__ = [
@@ -83,7 +93,7 @@ __all__ = [
 ]
 
 ROBOT_PROTOCOL = "robot"
-ROBOT_PROTOCOL_VERSION = "1"
+ROBOT_PROTOCOL_VERSION = "2"  # 2: the executed path is inked in the CalliTraj-synth world (1: by /s)
 DEFAULT_SUBSET_SIZE = 20
 SUBSETS: tuple[str, ...] = ("default", "all")
 ROBOT_FIELDS: tuple[str, ...] = (
@@ -101,15 +111,20 @@ ROBOT_FIELDS: tuple[str, ...] = (
     "control_rate_hz",
     "physics_rate_hz",
     "subset",
+    "world_calligrapher",
+    "world_seed",
+    "sheet_seed",
 )
+_NOT_AVERAGED = ("control_rate_hz", "physics_rate_hz", "world_seed", "sheet_seed")
 
 
 @dataclass(frozen=True)
 class RobotProtocol:
-    """Settings of the ``robot`` protocol: /s rendering of what a simulated arm executed.
+    """Settings of the ``robot`` protocol: what a simulated arm executed, inked in the world.
 
     Attributes:
-        render: the /s settings used to convert Centerlines and to render the executed ink.
+        render: the /s settings used to convert Centerlines to the arm's target (not to ink).
+        ink: how the executed path is inked (:class:`callibench.robot.world_ink.RobotWorld`).
         robot: "builtin" or "menagerie:<model dir>".
         ik: differential IK settings (control rate, tolerances, QP solver).
         exec: physics settings (physics rate, feed-forward).
@@ -120,6 +135,7 @@ class RobotProtocol:
     name: str = field(default=ROBOT_PROTOCOL, init=False)
     version: str = field(default=ROBOT_PROTOCOL_VERSION, init=False)
     render: ProtocolS = field(default_factory=ProtocolS)
+    ink: RobotWorld = field(default_factory=RobotWorld)
     robot: str = "builtin"
     ik: IKParams = field(default_factory=IKParams)
     exec: ExecParams = field(default_factory=ExecParams)
@@ -141,11 +157,13 @@ class RobotProtocol:
         return self.render.accepts(output)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready settings: name, version, the /s settings, arm, rates, IK/physics settings, placement, tool."""
+        """JSON-ready settings: name, version, the /s settings, the world ink, arm, rates, IK/physics
+        settings, placement, tool."""
         return {
             "name": self.name,
             "version": self.version,
             "render": self.render.to_dict(),
+            "ink": self.ink.to_dict(),
             "robot": self.robot,
             "control_rate_hz": self.ik.control_rate_hz,
             "physics_rate_hz": self.exec.physics_rate_hz,
@@ -190,14 +208,21 @@ def robot_result_filename(method: str, dataset: str, split: str, protocol: Robot
                            arm=None if protocol.robot == "builtin" else protocol.robot, shard=shard)
 
 
-def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotProtocol, subset: dict[str, Any]) -> dict[str, Any]:
-    """``row["robot"]`` from a replay report (None: the replay did not run, numbers are null)."""
+def robot_fields(report: dict[str, Any] | None, scene: Scene, protocol: RobotProtocol, subset: dict[str, Any],
+                 world: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``row["robot"]`` from a replay report (None: the replay did not run, numbers are null) and the
+    world ink's writer and sheet (``world``: :func:`callibench.robot.world_ink.ink_executed`'s info;
+    None: not inked, fields null)."""
+    world = world or {}
     out: dict[str, Any] = {
         "arm": scene.arm.name,
         "placement": [float(v) for v in protocol.placement.paper_origin_m],
         "control_rate_hz": float(protocol.ik.control_rate_hz),
         "physics_rate_hz": float(protocol.exec.physics_rate_hz),
         "subset": subset,
+        "world_calligrapher": world.get("world_calligrapher"),
+        "world_seed": world.get("world_seed"),
+        "sheet_seed": world.get("sheet_seed"),
     }
     if report is None:
         out.update({k: None for k in ROBOT_FIELDS if k not in out})
@@ -242,11 +267,11 @@ def replay_evaluate(
         source: the split (:func:`callibench.eval.splits.load_split`).
         out: JSONL results file (created with its folder).
         protocol: robot settings (default :class:`RobotProtocol()`: built-in UR5e, 100 Hz
-            control, 1 kHz physics, default /s).
+            control, 1 kHz physics, default /s conversion, world ink).
         subset: "default" (first 20 samples, Table IV) or "all"; recorded in ``row["robot"]["subset"]``.
         predictions_dir: where executed trajectories (``.npz`` with their /s render) and full
             replay reports (``.report.json``) go (default ``<out>.predictions``).
-        seed: simulator seed of the /s renders.
+        seed: seeds each replay's sheet (:func:`callibench.robot.world_ink.sheet_seed`).
         limit: stop after the first ``limit`` ids of the subset (rows still state the subset).
         shard: (i, n): only the ids at positions i, i + n, ... of the (limited) subset
             (``callibench merge-results`` puts the shard files back together).
@@ -283,7 +308,8 @@ def replay_evaluate(
         )
     ctx = RunContext(method, source, protocol, protocol.render, calibration, seed, pred_dir, out.parent, base,
                      ROBOT_STAGES, timing_keys=("predict_s", "convert_s", "replay_s", "render_s", "metrics_s"),
-                     save_input=False, state={"subset": subset_row, "finish": _robot_row_fields, "key": _run_key})
+                     save_input=False, state={"subset": subset_row, "finish": _robot_row_fields, "key": _run_key,
+                                              "root_seed": root_world_seed(source.root)})
 
     return run_rows(ctx, out, ids, setup=functools.partial(_robot_setup, device=device), progress=progress,
                     workers=workers, desc=f"{method.name} /robot {source.split}")
@@ -321,11 +347,10 @@ def _stage_replay(w: SampleWork, ctx: RunContext) -> None:
 
 
 def _stage_render_executed(w: SampleWork, ctx: RunContext) -> None:
-    """The executed trajectory under /s (resampled, simulated)."""
+    """The executed trajectory inked in the world (:func:`callibench.robot.world_ink.ink_executed`)."""
     assert w.trajectory is not None and w.sample is not None
-    p = ctx.render_protocol
-    w.rendered = simulate_ink(resample_for_simulation(w.trajectory, p.rate_hz, p.max_step_mm), p.brush,
-                              w.sample.canvas, ctx.seed)
+    w.rendered, w.extra["_world"] = ink_executed(w.trajectory, w.sample.meta, w.sample_id, w.sample.canvas, ctx.seed,
+                                                 ctx.state["root_seed"], ctx.protocol.ink)
 
 
 def _stage_save_with_report(w: SampleWork, ctx: RunContext) -> None:
@@ -338,7 +363,8 @@ def _stage_save_with_report(w: SampleWork, ctx: RunContext) -> None:
 def _robot_row_fields(w: SampleWork, ctx: RunContext) -> None:
     """``row["robot"]`` of every row, failed ones included (numbers null without a replay)."""
     report = w.extra.pop("_report", None)
-    w.extra["robot"] = robot_fields(report, ctx.state["scene"], ctx.protocol, ctx.state["subset"])
+    w.extra["robot"] = robot_fields(report, ctx.state["scene"], ctx.protocol, ctx.state["subset"],
+                                    w.extra.pop("_world", None))
 
 
 _EVAL = {st.name: st for st in EVAL_STAGES}
@@ -365,7 +391,7 @@ def summarize_robot_rows(rows: Sequence[dict[str, Any]]) -> str:
              f"({sub.get('size')} of {sub.get('split_size')})"]
     for k in ROBOT_FIELDS:
         vals = [r[k] for r in rb if isinstance(r.get(k), (int, float)) and not isinstance(r.get(k), bool)]
-        if vals and k not in ("control_rate_hz", "physics_rate_hz"):
+        if vals and k not in _NOT_AVERAGED:
             agg = f"{np.mean(vals):10.4f} mean  {np.max(vals):10.4f} max" if k.endswith("_max_mm") or k.endswith("_max_deg") \
                 else f"{np.mean(vals):10.4f} mean"
             lines.append(f"  {k:18s} {agg}  (n={len(vals)})")
