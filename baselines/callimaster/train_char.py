@@ -302,8 +302,8 @@ def _unlabeled(args: argparse.Namespace, conf: dict[str, Any], mc: CharConfig, l
 
     u = conf["unlabeled"]
     s = build_unlabeled_set(int(u["n_font"]), synth_root=args.synth_root, image_px=mc.image_px, seed=args.seed,
-                            cache=Path(args.cache) / f"unlabeled-{mc.name}-{mc.image_px}.npz")
-    srcs = list(getattr(s, "source", []))
+                            cache=Path(args.cache), progress=not args.quiet)
+    srcs = [str(v) for v in s.source]
     counts = {k: srcs.count(k) for k in sorted(set(map(str, srcs)))}
     info = {"n": int(len(s.x)), "sources": counts, "hash": array_hash(s.x), "synth_root": str(args.synth_root),
             "n_font": int(u["n_font"]), "metadata": _meta(s), "synthetic_label": "font renders and CalliTraj-synth scans (synthetic)"}
@@ -333,8 +333,7 @@ def run_stage4(args, conf, log) -> Path:
     st = conf["stage4"]
     g_phi = Path(args.g_phi)
     ps = build_pseudo_set(int(st["n_chars"]), image_px=mc.image_px, g_phi_dir=g_phi, seed=args.seed,
-                          cache=Path(args.cache) / f"pseudo-{mc.name}-{mc.image_px}-n{int(st['n_chars'])}.npz",
-                          progress=not args.quiet)
+                          cache=Path(args.cache), progress=not args.quiet)
     arrays = {k: np.asarray(getattr(ps, k)) for k in ("x", "u", "contact", "phase", "duration")}
     info = {"n": int(len(arrays["x"])), "hash": array_hash(arrays["x"], arrays["u"]), "g_phi": _rel(g_phi),
             "chars_hash": hashlib.sha256("".join(map(str, ps.chars)).encode()).hexdigest()[:16], "metadata": _meta(ps),
