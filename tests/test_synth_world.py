@@ -233,6 +233,39 @@ def test_fibre_kernel_moments_and_mass():
     assert abs(out.sum() - ink.sum()) / ink.sum() < 1e-4
 
 
+def test_fibre_spread_is_the_same_bytes_with_or_without_ipp_and_threads():
+    """The fibre filter against scipy's correlation (independent), and one result whatever
+    OpenCV's IPP switch, thread count and the buffer's alignment (the v2 build's bytes)."""
+    import cv2
+    from scipy.ndimage import correlate
+
+    from callibench.data.synth.world.scan import filter2d_deterministic
+
+    p = PaperParams(fibre_angle=1.1, length_mm=0.4, anisotropy=1.5)
+    k = fibre_kernel(p, 80.0 / 512)
+    assert k.shape == (17, 17)
+    rng = np.random.default_rng(3)
+    img = cv2.GaussianBlur((rng.random((512, 512)) > 0.8).astype(np.float32), (0, 0), 3.0)
+    ref = correlate(img.astype(np.float64), k.astype(np.float64), mode="constant")
+    ipp, threads = cv2.ipp.useIPP(), cv2.getNumThreads()
+    outs = set()
+    try:
+        for use_ipp in (True, False):
+            cv2.ipp.setUseIPP(use_ipp)
+            cv2.setNumThreads(2)
+            for off in (0, 1, 3):
+                buf = np.empty(img.size + off, np.float32)[off:].reshape(img.shape)
+                buf[:] = img
+                out = filter2d_deterministic(buf, k)
+                assert np.abs(out - ref).max() < 1e-6
+                outs.add(out.tobytes())
+            assert cv2.getNumThreads() == 2  # restored
+    finally:
+        cv2.ipp.setUseIPP(ipp)
+        cv2.setNumThreads(threads)
+    assert len(outs) == 1
+
+
 # -- measurement --------------------------------------------------------------------------
 
 def _curvy(n: int = 600, rate: float = 120.0) -> Trajectory:

@@ -25,7 +25,8 @@ import numpy as np
 
 from ....canvas import Canvas
 
-__all__ = ["SUPERSAMPLE", "ScanParams", "draw_scan_params", "render_scan", "PaperParams", "draw_paper_params", "diffuse_along_fibres"]
+__all__ = ["SUPERSAMPLE", "ScanParams", "draw_scan_params", "render_scan", "PaperParams", "draw_paper_params",
+           "diffuse_along_fibres", "filter2d_deterministic"]
 
 SUPERSAMPLE = 2  # world ink is rendered at this multiple of the canvas resolution
 
@@ -158,5 +159,23 @@ def diffuse_along_fibres(ink: np.ndarray, p: PaperParams, mm_per_px: float) -> n
     ink spreading past the sheet edge is lost.
     """
     k = fibre_kernel(p, mm_per_px)
-    out = cv2.filter2D(np.asarray(ink, np.float32), -1, k, borderType=cv2.BORDER_CONSTANT)
+    out = filter2d_deterministic(np.asarray(ink, np.float32), k)
     return np.clip(out, 0.0, 1.0)
+
+
+def filter2d_deterministic(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """``cv2.filter2D`` (correlation, zero border) whose result does not depend on OpenCV's thread count.
+
+    With Intel IPP on (OpenCV's wheels) filter2D runs IPP's direct filter, stable across threads
+    and buffer alignment. Without IPP OpenCV may take its own threaded path, which session 3
+    saw give different last bits on 2 threads; there the call runs on one OpenCV thread (the
+    count is restored afterwards). On this build both routes give the same bytes.
+    """
+    if cv2.ipp.useIPP():
+        return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    finally:
+        cv2.setNumThreads(n)
