@@ -137,6 +137,12 @@ def test_pseudo_set_build_resume_and_round_trip(tmp_path, monkeypatch):
         np.testing.assert_array_equal(getattr(s2, k), getattr(s, k))
     s3 = P.PseudoSet.load(final)
     assert s3.chars == s.chars and np.array_equal(s3.u, s.u)
+    # the appearance-treated inputs: same labels and characters, other X, cached beside the clean set
+    sa = P.build_pseudo_set(3, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96, appearance=True)
+    assert sa.chars == s.chars and np.array_equal(sa.u, s.u) and np.array_equal(sa.phase, s.phase)
+    assert sa.x.shape == s.x.shape and not np.array_equal(sa.x, s.x) and sa.meta["inputs"] != s.meta["inputs"] == "clean"
+    assert set(np.unique(sa.x[:, 0])) <= {0.0, 1.0}
+    assert len(list(tmp_path.glob("pseudo-*-appearance.npz"))) == 1
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"nope")
     with pytest.raises(ValueError, match="bad.npz"):

@@ -37,7 +37,8 @@ the rotation matrix (:func:`matrix_to_rot6d`, the convention of
 metadata says so.
 
 :func:`build_pseudo_set` makes N of them (with the whole-character input X = [I, S, D] at
-``image_px`` and the skeleton length) resumably: chunks of characters are written atomically
+``image_px`` of the clean font image, or of the image after the appearance treatment without
+its affine jitter, and the skeleton length) resumably: chunks of characters are written atomically
 under the cache folder and a finished set is one ``.npz`` reloaded on the next call.
 """
 
@@ -73,6 +74,8 @@ __all__ = [
     "PseudoSet",
     "build_pseudo_set",
     "pseudo_characters",
+    "input_seed",
+    "restyle_inputs",
     "file_hash",
 ]
 
@@ -447,16 +450,64 @@ def _build_chunk(chars: Sequence[str], g_phi: StrokePredictor, gh: str, *, image
                      n_strokes=np.asarray(rows["ns"], np.int64), meta={"synthetic": True})
 
 
+def input_seed(char: str, seed: int = 0) -> int:
+    """Appearance seed of a pseudo-set character's input image: CRC-32 of "callimaster-pseudo-x:<char>"
+    plus ``seed`` (depends on the character alone, not on the set it is in)."""
+    import zlib
+
+    return (zlib.crc32(f"callimaster-pseudo-x:{char}".encode("utf-8")) + int(seed)) % 2**32
+
+
+def restyle_inputs(ps: PseudoSet, *, seed: int = 0, data: str | Path | None = None, progress: bool = False) -> PseudoSet:
+    """The same pseudo-actions with inputs X made from the character image after the appearance
+    treatment minus its affine jitter (as Stage III's stroke inputs: the jitter would move the
+    ink off the labels), seed :func:`input_seed`. Labels, skeleton lengths and characters are unchanged."""
+    from callibench.data.fontdata import apply_appearance, load_character
+    from callibench.data.fontdata.features import image_features
+
+    from .data import no_jitter_appearance
+
+    cfg = no_jitter_appearance()
+    P = ps.x.shape[-1]
+    xs = []
+    it = ps.chars
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="restyle inputs", unit="char")
+    for ch in it:
+        ink = np.clip(load_character(ch, DEFAULT_CANVAS, data).ink, 0.0, 1.0).astype(np.float32)
+        treated = apply_appearance(ink, seed=input_seed(ch, seed), config=cfg)
+        xs.append(image_features(np.clip(resize_area(treated, P), 0.0, 1.0)).astype(np.float16))
+    meta = dict(ps.meta, inputs="appearance treatment without affine jitter (seed: input_seed)", inputs_seed=seed)
+    return PseudoSet(x=np.stack(xs) if xs else ps.x[:0], u=ps.u, contact=ps.contact, phase=ps.phase, duration=ps.duration,
+                     skeleton_len_mm=ps.skeleton_len_mm, chars=list(ps.chars), median_len_mm=ps.median_len_mm,
+                     n_strokes=ps.n_strokes, meta=meta)
+
+
 def build_pseudo_set(n_chars: int, *, image_px: int, g_phi_dir: str | Path, seed: int = 0, cache: str | Path,
                      progress: bool = True, T: int = 384, rate_hz: float = 120.0,
-                     transitions: Transitions = Transitions(), data: str | Path | None = None) -> PseudoSet:
+                     transitions: Transitions = Transitions(), data: str | Path | None = None,
+                     appearance: bool = False) -> PseudoSet:
     """Pseudo-actions of ``n_chars`` non-test font characters (:func:`pseudo_characters`), cached.
 
     The set is written to ``<cache>/pseudo-<key>.npz`` (key = hash of the g_phi weights, the
     character list and every setting) and returned from there on the next call. While it is
     being built, every ``CHUNK`` characters are written to ``<cache>/pseudo-<key>.parts/`` (atomic),
-    so a killed build resumes where it stopped.
+    so a killed build resumes where it stopped. Inputs X are of the clean font image
+    (``meta["inputs"] == "clean"``); with ``appearance=True`` they are of the image after the
+    appearance treatment without affine jitter (:func:`restyle_inputs`), cached beside it as
+    ``pseudo-<key>-appearance.npz`` (the labels are the clean set's).
     """
+    if appearance:
+        base = build_pseudo_set(n_chars, image_px=image_px, g_phi_dir=g_phi_dir, seed=seed, cache=cache, progress=progress,
+                                T=T, rate_hz=rate_hz, transitions=transitions, data=data)
+        f = Path(cache) / f"pseudo-{base.meta['key']}-appearance.npz"
+        if f.is_file():
+            return PseudoSet.load(f)
+        out = restyle_inputs(base, seed=seed, data=data, progress=progress)
+        out.save(f)
+        return out
     from callibench.data.fontdata import test_characters
 
     g_phi_dir = Path(g_phi_dir)
@@ -474,7 +525,10 @@ def build_pseudo_set(n_chars: int, *, image_px: int, g_phi_dir: str | Path, seed
     cache = Path(cache)
     final = cache / f"pseudo-{key}.npz"
     if final.is_file():
-        return PseudoSet.load(final)
+        out = PseudoSet.load(final)
+        out.meta.setdefault("key", key)
+        out.meta.setdefault("inputs", "clean")
+        return out
     parts_dir = cache / f"pseudo-{key}.parts"
     parts_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -501,7 +555,8 @@ def build_pseudo_set(n_chars: int, *, image_px: int, g_phi_dir: str | Path, seed
             for k, v in local.items():
                 skipped[k] = skipped.get(k, 0) + v
         parts.append(p)
-    meta = dict(settings, synthetic=True, label="synthetic pseudo-actions from g_phi (Stage IV), not recorded actions",
+    meta = dict(settings, synthetic=True, key=key, inputs="clean",
+                label="synthetic pseudo-actions from g_phi (Stage IV), not recorded actions",
                 g_phi={"path": str(g_phi_dir), "hash": gh, "stage": gcfg.get("stage"), "data": gcfg.get("data", {}).get("dataset")},
                 n_requested=n_chars, skipped=skipped, chars_source="hanzi-writer-data strokes, non-test characters",
                 phases=list(PHASES), build_s=round(time.time() - t0, 1))

@@ -195,6 +195,7 @@ def real_loss(
     surrogate: torch.nn.Module | None = None,
     render_px: int = 128,
     settings: RasterSettings | None = None,
+    keep: dict[str, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """L_real of eq. 11 for a batch of predicted whole-character trajectories.
 
@@ -211,6 +212,9 @@ def real_loss(
         weights: :class:`RealLossWeights`.
         surrogate: the frozen S_psi (default :func:`default_surrogate`, loaded once).
         render_px: render resolution, px.
+        settings: renderer settings (default: the renderer's, with ``weights.tau_c``).
+        keep: if a dict, receives the tensors ``ink`` (B, render_px, render_px), ``target`` (same),
+            ``gate`` (B, F) per frame and ``gate_T`` (B, T) at the points (for figures and checks).
 
     Returns: (loss scalar tensor, dict of floats: ``loss``, ``img`` and its terms ``bce``,
     ``dice``, ``l1``, ``bd``, the priors ``z``, ``len``, ``revisit``, ``break``, ``vel``, and
@@ -260,6 +264,8 @@ def real_loss(
     loss = li["loss"].to(xyz_mm) + sum(lam[k] * v for k, v in terms.items())
     with torch.no_grad():
         ratio = (contact_path_length(xy, gate_T) / skeleton_len_mm.to(xyz_mm)).mean()
+    if keep is not None:
+        keep.update(ink=ink, target=tgt, gate=gate, gate_T=gate_T)
     info = {"loss": float(loss.detach()), "img": float(li["loss"].detach())}
     info.update({k: float(li[k].detach()) for k in ("bce", "dice", "l1", "bd")})
     info.update({k: float(v.detach()) for k, v in terms.items()})
