@@ -38,6 +38,7 @@ __all__ = [
     "STATE_DIM",
     "ContactStates",
     "canonicalize_contour",
+    "canonicalize_contours",
     "encode_contour",
     "encode_canonical",
     "decode_contour",
@@ -140,6 +141,116 @@ def canonicalize_contour(points: np.ndarray, n: int = N_POINTS) -> np.ndarray:
         if k:
             out = np.concatenate([out[k:], out[:k]], axis=0)
     return out
+
+
+def _first_where(mask: np.ndarray, cid: np.ndarray, local: np.ndarray, n_groups: int) -> np.ndarray:
+    """Per group of a ragged array, the local index of the first True in ``mask`` (-1 if none)."""
+    big = np.iinfo(np.int64).max
+    first = np.full(n_groups, big, dtype=np.int64)
+    np.minimum.at(first, cid[mask], local[mask])
+    return np.where(first == big, -1, first)
+
+
+def canonicalize_contours(contours: list[np.ndarray] | tuple[np.ndarray, ...], n: int = N_POINTS) -> np.ndarray:
+    """Many closed contours (M_i, 2) mm -> the fixed layout (len, n, 2) at once.
+
+    The same result as stacking :func:`canonicalize_contour` of each contour (to float
+    rounding: the resampling is an interpolation over all contours at once), without a
+    Python loop per contour: the contours are concatenated into one ragged array and every
+    step (orientation, perimeter centroid, start ray, equal-arc-length resampling, final
+    roll) works on all of them together. Raises ValueError naming the first bad contour.
+    """
+    arrs = [np.asarray(c, dtype=np.float64) for c in contours]
+    if not arrs:
+        return np.zeros((0, n, 2))
+    for j, p in enumerate(arrs):
+        if p.ndim != 2 or p.shape[1] != 2 or len(p) < 1:
+            raise ValueError(f"contour {j} must have shape (M, 2) in mm with M >= 1, got {p.shape}")
+    C = len(arrs)
+    m = np.array([len(p) for p in arrs], dtype=np.int64)
+    start = np.concatenate([[0], np.cumsum(m)[:-1]])
+    pts = np.concatenate(arrs, axis=0)
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.searchsorted(np.cumsum(m), int(np.argmax(~np.all(np.isfinite(pts), axis=-1))), side="right"))
+        raise ValueError(f"contour {bad} has non-finite points")
+    cid = np.repeat(np.arange(C), m)
+    local = np.arange(len(pts)) - start[cid]
+    nxt = start[cid] + (local + 1) % m[cid]
+    # 1. Counter-clockwise: reverse the contours of negative shoelace area.
+    cross = pts[:, 0] * pts[nxt, 1] - pts[nxt, 0] * pts[:, 1]
+    area = 0.5 * np.add.reduceat(cross, start)
+    rev = (area < 0)[cid]
+    pts = pts[np.where(rev, start[cid] + m[cid] - 1 - local, start[cid] + local)]
+    q = pts[nxt]
+    # 2. Perimeter centroid.
+    seg = np.sqrt(np.sum((q - pts) ** 2, axis=-1))
+    total = np.add.reduceat(seg, start)
+    wsum = np.stack([np.add.reduceat((pts[:, c] + q[:, c]) * 0.5 * seg, start) for c in range(2)], axis=-1)
+    mean = np.stack([np.add.reduceat(pts[:, c], start) for c in range(2)], axis=-1) / m[:, None]
+    centre = np.where((total > 0)[:, None], wsum / np.where(total > 0, total, 1.0)[:, None], mean)
+    # 3. Where the +x ray from the centre leaves the polygon (farthest crossing), else the
+    # vertex of smallest |polar angle|.
+    d = pts - centre[cid]
+    dq = q - centre[cid]
+    crosses = (d[:, 1] < 0) & (dq[:, 1] >= 0) | (d[:, 1] >= 0) & (dq[:, 1] < 0)
+    dy = dq[:, 1] - d[:, 1]
+    f = np.where(crosses, -d[:, 1] / np.where(dy == 0, 1.0, dy), 0.0)
+    xc = d[:, 0] + f * (dq[:, 0] - d[:, 0])
+    ok = crosses & (xc > 0)
+    best = np.full(C, -np.inf)
+    np.maximum.at(best, cid[ok], xc[ok])
+    i_ray = _first_where(ok & (xc == best[cid]), cid, local, C)
+    ang = np.abs(np.arctan2(d[:, 1], d[:, 0]))
+    amin = np.full(C, np.inf)
+    np.minimum.at(amin, cid, ang)
+    i_ang = _first_where(ang == amin[cid], cid, local, C)
+    has_ray = i_ray >= 0
+    i0 = np.where(has_ray, i_ray, i_ang)
+    f0 = np.where(has_ray, f[start + np.maximum(i_ray, 0)], 0.0)
+    a, b = pts[start + i0], q[start + i0]
+    first = a + f0[:, None] * (b - a)
+    # 4. The rolled, closed polygon [first, p[i+1], ..., p[i], first] of m + 2 points each.
+    m2 = m + 2
+    s2 = np.concatenate([[0], np.cumsum(m2)[:-1]])
+    cid2 = np.repeat(np.arange(C), m2)
+    r = np.arange(int(m2.sum())) - s2[cid2]
+    src = start[cid2] + (i0[cid2] + r) % m[cid2]
+    ring = pts[src]
+    ends = (r == 0) | (r == m2[cid2] - 1)
+    ring[ends] = first[cid2[ends]]
+    # 5. Equal arc length resampling (np.interp's arithmetic, one search over all contours).
+    step = np.sqrt(np.sum(np.diff(ring, axis=0) ** 2, axis=-1))
+    step = np.concatenate([[0.0], step])
+    step[s2] = 0.0  # no step into a contour's first point
+    # Each contour's own running sum (a padded row each, summed in the order np.cumsum of one
+    # contour would use), not one running sum over all contours.
+    pad = np.zeros((C, int(m2.max())))
+    pad[cid2, r] = step
+    s_loc = np.cumsum(pad, axis=1)[cid2, r]
+    per = s_loc[s2 + m2 - 1]  # perimeter of each rolled ring
+    keep = (r == 0) | (step > 0)
+    ks, kc, kcid = s_loc[keep], ring[keep], cid2[keep]
+    gap = np.concatenate([[0.0], np.cumsum(per + 1.0)[:-1]])
+    target = np.arange(n)[None, :] * (per / n)[:, None]  # (C, n) local arc length
+    j = np.searchsorted(ks + gap[kcid], (target + gap[:, None]).ravel(), side="right") - 1
+    j = np.clip(j, 0, len(ks) - 2).reshape(C, n)
+    # Stay within the contour (a target at its own start may land on the previous knot).
+    lo_k = np.searchsorted(kcid, np.arange(C))
+    hi_k = np.searchsorted(kcid, np.arange(C), side="right") - 1
+    j = np.clip(j, lo_k[:, None], np.maximum(hi_k[:, None] - 1, lo_k[:, None]))
+    x0, x1 = ks[j], ks[np.minimum(j + 1, len(ks) - 1)]
+    same = kcid[np.minimum(j + 1, len(ks) - 1)] == kcid[j]
+    live = (same & (x1 > x0))[..., None]
+    y0, y1 = kc[j], kc[np.minimum(j + 1, len(ks) - 1)]
+    slope = np.where(live, (y1 - y0) / np.where(live, (x1 - x0)[..., None], 1.0), 0.0)
+    out = slope * (target - x0)[..., None] + y0
+    out[per <= 0.0] = pts[start[per <= 0.0]][:, None, :]
+    # 6. Roll so that point 0 has the smallest |polar angle| about the mean of the n points.
+    dd = out - out.mean(axis=1, keepdims=True)
+    k = np.argmin(np.abs(np.arctan2(dd[..., 1], dd[..., 0])), axis=1)
+    k[~np.any(np.abs(dd) > 0, axis=(1, 2))] = 0
+    idx = (np.arange(n)[None, :] + k[:, None]) % n + (np.arange(C) * n)[:, None]
+    return out.reshape(C * n, 2)[idx.ravel()].reshape(C, n, 2)
 
 
 def fourier_encode_normalized(z: np.ndarray) -> np.ndarray:

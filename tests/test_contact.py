@@ -136,3 +136,36 @@ def test_contact_states_pack_unpack() -> None:
     assert len(ContactStates.empty(3)) == 3
     with pytest.raises(ValueError):
         ContactStates(np.zeros(3), np.zeros((3, 2)), np.zeros(3), np.zeros((3, 60)))
+
+
+def test_batched_canonicalize_equals_one_by_one() -> None:
+    from callibench.contact import canonicalize_contours
+
+    rng = np.random.default_rng(0)
+    shapes = [s for _, s in SHAPES] + [s[::-1] for _, s in SHAPES] + [np.roll(SHAPES[1][1], 41, axis=0)]
+    for i in range(200):
+        m = int(rng.integers(1, 60))
+        kind = i % 5
+        if kind == 0:  # star-shaped, any start
+            th = np.sort(rng.uniform(0, 2 * np.pi, m))
+            r = rng.uniform(0.5, 3, m)
+            c = np.stack([r * np.cos(th), r * np.sin(th)], -1) + rng.normal(0, 50, 2)
+        elif kind == 1:  # self-intersecting scribble
+            c = rng.normal(0, 2, (m, 2))
+        elif kind == 2:  # zero perimeter
+            c = np.repeat(rng.normal(0, 2, (1, 2)), m, 0)
+        elif kind == 3:  # repeated and collinear points
+            c = np.round(rng.normal(0, 3, (m, 2)) * 4) / 4
+        else:  # clockwise circle
+            th = np.linspace(0, 2 * np.pi, m, endpoint=False)
+            c = np.stack([np.cos(th), np.sin(th)], -1)[::-1] * 2 + 10
+        shapes.append(c)
+    one = np.stack([canonicalize_contour(s) for s in shapes])
+    many = canonicalize_contours(shapes)
+    assert many.shape == (len(shapes), N_POINTS, 2)
+    assert np.abs(many - one).max() < 1e-9
+    assert canonicalize_contours([]).shape == (0, N_POINTS, 2)
+    with pytest.raises(ValueError, match="contour 1 has non-finite"):
+        canonicalize_contours([shapes[0], np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 0.0]])])
+    with pytest.raises(ValueError, match="contour 0 must have shape"):
+        canonicalize_contours([np.zeros((4, 3))])

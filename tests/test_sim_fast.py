@@ -214,3 +214,100 @@ def test_batched_ink_is_bit_identical_to_frame_by_frame_deposits() -> None:
         assert one.image().tobytes() == many.image().tobytes()
     with pytest.raises(ValueError, match="exposures"):
         InkAccumulator(Canvas()).add_many(polys[:2], np.array([1.0, -1.0]))
+
+
+# ---------------------------------------------------------------------------- upper levels in closed form
+
+
+def test_upper_levels_run_in_closed_form_while_the_tip_works_and_match_the_reference() -> None:
+    # A long, deep-enough stroke on the medium brush: the levels far above the contact are
+    # filtered in closed form (UpperLevels), only the lower ones are integrated.
+    prm = MEDIUM
+    tr = straight_stroke(2.0, n_frames=260, tilt=0.25, tilt_dir=0.5)
+    ref = _run(tr, prm, engine="reference")
+    new = _run(tr, prm)
+    assert new.timings["upper_frames"] > 0.5 * len(tr)
+    assert prm.n_kinematic + 4 <= new.timings["upper_levels_mean"] < prm.n_particles
+    # Exact up to rounding (no relax tolerance): the same contact sets, particles to float32
+    # noise (the closed form runs in float64, the loop in float32).
+    assert np.array_equal(new.n_contact, ref.n_contact)
+    assert np.array_equal(new.chi, ref.chi)
+    assert np.abs(new.particles - ref.particles).max() < 1e-3
+    assert np.abs(new.final_particles - ref.final_particles).max() < 1e-3
+    on = ref.in_contact
+    assert np.nanmax(np.abs(new.contours[on] - ref.contours[on])) < 0.05
+    assert np.abs(new.ink - ref.ink).max() < 0.05 and np.abs(new.ink - ref.ink).mean() < 1e-4
+
+
+def test_upper_levels_state_is_the_recursion_run_frame_by_frame() -> None:
+    # Independent of the simulator loop: a non-affine start state (random bend) advanced with
+    # the per-particle recursion x' = (1 - s)(1 + d) x - (1 - s) d x_prev + s tgt in float64
+    # equals UpperLevels.state at every frame of its window (the 0.2 mm bend is not snapped away).
+    from callibench.sim import make_brush, prepare_poses
+    from callibench.sim.air import AirModel, UpperLevels
+
+    prm = MEDIUM
+    tr = straight_stroke(2.0, n_frames=80, tilt=0.3, tilt_dir=1.0)
+    geo = make_brush(prm, 3)
+    pos, R, _, _ = prepare_poses(tr, prm)
+    pos, R = pos[None].copy(), R[None]
+    pos[..., 2] += 30.0  # the stroke 30 mm up: every level stays safely above the paper
+    P, Nh = prm.n_particles, prm.n_bristles
+    air = AirModel(geo, pos, R, np.zeros((1, len(tr)), bool))
+    rest = geo.rest.reshape(3, Nh, P).transpose(0, 2, 1).astype(np.float64)  # (3, P, Nh)
+    tgt = lambda t: (R[0, t] @ rest.reshape(3, -1) + pos[0, t][:, None]).reshape(3, P, Nh)  # noqa: E731
+    rng = np.random.default_rng(0)
+    t0 = 30
+    x2 = (tgt(t0 - 2) + rng.normal(0, 0.2, (3, P, Nh)))[None].astype(np.float32)
+    x1 = (tgt(t0 - 1) + rng.normal(0, 0.2, (3, P, Nh)))[None].astype(np.float32)
+    pen = np.zeros((1, len(tr), P), bool)
+    up = UpperLevels(air, t0, x1, x2, 40, pen)
+    assert up.ok and up.K == P and up.n == 40
+    s = geo.gain.astype(np.float64)[:, None]  # (P, 1)
+    d = prm.damping
+    a, b = x1[0].astype(np.float64), x2[0].astype(np.float64)
+    for i in range(40):
+        nxt = (1 - s) * (1 + d) * a - (1 - s) * d * b + s * tgt(t0 + i)
+        b, a = a, nxt
+        assert np.abs(up.state(i)[0] - a).max() < 1e-5  # float32 rest offsets vs float64 taper: 1e-6 mm
+
+
+def test_no_upper_window_over_penetrating_levels() -> None:
+    # A level whose axial reference penetrates is folded by the contact step: it is never in
+    # the closed-form part, whatever its particles' heights.
+    from callibench.sim import make_brush, prepare_poses
+    from callibench.sim.air import AirModel, UpperLevels
+
+    prm = MEDIUM
+    tr = straight_stroke(2.0, n_frames=60, tilt=0.0)
+    geo = make_brush(prm, 3)
+    pos, R, _, _ = prepare_poses(tr, prm)
+    pos, R = pos[None], R[None]
+    P, Nh = prm.n_particles, prm.n_bristles
+    air = AirModel(geo, pos, R, np.zeros((1, len(tr)), bool))
+    rest = geo.rest.reshape(3, Nh, P).transpose(0, 2, 1)
+    x = (R[0, 20] @ rest.reshape(3, -1) + pos[0, 20][:, None]).reshape(1, 3, P, Nh).astype(np.float32)
+    x[:, 2] += 50.0
+    pen = np.zeros((1, len(tr), P), bool)
+    pen[0, 30, 12] = True
+    up = UpperLevels(air, 21, x, x, 60, pen)
+    assert up.K <= 12 or up.t_end <= 30
+
+
+def test_footprints_of_many_frames_equal_frame_by_frame() -> None:
+    from callibench.sim.section import footprint_contour, footprint_contours
+
+    prm = BrushParams()
+    rng = np.random.default_rng(1)
+    xys = []
+    for i in range(60):
+        n = int(rng.integers(1, 400))
+        if i % 3 == 0:
+            xy = rng.normal(0, 1.5, (n, 2)) + rng.uniform(-50, 50, 2)
+        elif i % 3 == 1:  # two pieces: the hull or the larger piece
+            xy = np.concatenate([rng.normal(0, 0.5, (n, 2)), rng.normal(3, 0.5, (n, 2))])
+        else:  # one or two grid cells: the splat disc
+            xy = rng.uniform(0, 0.05, (n, 2))
+        xys.append(xy.astype(np.float32))
+    one = np.stack([footprint_contour(x, prm) for x in xys])
+    assert np.abs(footprint_contours(xys, prm) - one).max() < 1e-9

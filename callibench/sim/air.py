@@ -135,3 +135,90 @@ class AirModel:
         if self.rho >= 1.0:
             return 16
         return int(min(16, max(1, np.ceil(np.log(AIR_RELAX_TOL_MM / resid) / np.log(self.rho)))))
+
+    # ------------------------------------------------------------------ upper levels during contact
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A level-major state x (B, 3, P, Nh) -> (per-level affine coefficients (B, 3, 3, P),
+        the exact remainder x - affine (B, 3, P, Nh) float64)."""
+        X = x.astype(np.float64)
+        coef = X @ self.pinv.T  # (B, 3, P, 3)
+        return np.ascontiguousarray(coef.transpose(0, 1, 3, 2)), X - coef @ self.design.T
+
+    def homogeneous(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Free responses (n, P) of each level's recursion to y_{-1} = 1 (h1) and to
+        y_{-2} = 1 (h2), the other start value 0 and no input: a non-affine remainder
+        e of frames t0 - 1, t0 - 2 is h1[i] e_{-1} + h2[i] e_{-2} at frame t0 + i."""
+        if getattr(self, "_h", None) is None or self._h[0].shape[0] < n:
+            m = max(n, 256)
+            c1 = (1.0 - self.gain) * (1.0 + self.d)  # y_i = c1 y_{i-1} - c2 y_{i-2}
+            c2 = (1.0 - self.gain) * self.d
+            h = np.zeros((2, m + 2, self.P))
+            h[0, 1], h[1, 0] = 1.0, 1.0  # rows 0, 1 hold y_{-2}, y_{-1}
+            for i in range(2, m + 2):
+                h[:, i] = c1 * h[:, i - 1] - c2 * h[:, i - 2]
+            self._h = (h[0, 2:], h[1, 2:])
+        return self._h[0][:n], self._h[1][:n]
+
+
+class UpperLevels:
+    """The levels above the contact, in closed form while the tip works on the paper.
+
+    Every particle's update is linear and independent of the others until it is handled by
+    the contact step (folding, the paper, friction), which only ever touches levels within
+    the contact tolerance or whose axial reference penetrates. So over a window of frames
+    t0..t0+n-1 the levels [0, K) that stay safely above the paper and never penetrate follow
+    exactly (up to rounding) their affine part, filtered like :meth:`AirModel.run`, plus
+    their non-affine remainder decaying freely (:meth:`AirModel.homogeneous`); nothing is
+    approximated (no relax tolerance). The simulator integrates only levels K.. and
+    materialises the upper ones when it needs them (the window's end, recorded frames, a
+    trajectory's last frame). Safety is checked per level and frame from the coefficients with
+    the remainder's largest height bounding the particles: every particle of a level below K
+    is more than ``AIR_SAFETY_MM`` above the contact tolerance.
+
+    Args:
+        air: the brush's :class:`AirModel`. t0: first frame. x1, x2: level-major states
+        (B, 3, P, Nh) of frames t0 - 1 and t0 - 2. n_max: longest window. pen: (B, T, P) the
+        penetrating levels of every frame. min_levels: fewest free levels worth a window.
+    """
+
+    def __init__(self, air: AirModel, t0: int, x1: np.ndarray, x2: np.ndarray, n_max: int, pen: np.ndarray,
+                 min_levels: int = 4) -> None:
+        self.t0 = t0
+        T = air.pos.shape[1]
+        t1 = min(T, t0 + n_max)
+        A1, e1 = air.split(x1)
+        A2, e2 = air.split(x2)
+        _, A = air.run(t0, t1, A1, A2)  # (n, B, 3, 3, P)
+        n = t1 - t0
+        h1, h2 = air.homogeneous(n)
+        bound = np.abs(h1)[:, None, :] * np.abs(e1[:, 2]).max(axis=-1)[None] \
+            + np.abs(h2)[:, None, :] * np.abs(e2[:, 2]).max(axis=-1)[None]  # (n, B, P)
+        low = A[:, :, 2, 0, :] - np.hypot(A[:, :, 2, 1, :], A[:, :, 2, 2, :]) * air.r_max - bound
+        safe = np.all(low > air.z_safe, axis=1) & ~pen[:, t0:t1].any(axis=0)  # (n, P)
+        first_bad = np.where(safe.all(axis=1), air.P, np.argmin(safe, axis=1))
+        K = np.minimum.accumulate(first_bad)  # levels [0, K[i]) safe over frames t0..t0+i
+        gain = np.arange(1, n + 1) * (K - air.nk)
+        i = int(np.argmax(gain))
+        self.K = int(K[i])
+        self.n = i + 1
+        self.ok = self.K - air.nk >= min_levels and self.n >= 4
+        self.t_end = t0 + self.n
+        if self.ok:
+            k = self.K
+            self.A = A[: self.n, ..., :k]
+            self.h1, self.h2 = h1[: self.n, :k], h2[: self.n, :k]
+            self.e1, self.e2 = e1[:, :, :k], e2[:, :, :k]
+            self.x1, self.x2 = x1[:, :, :k].copy(), x2[:, :, :k].copy()
+            self.rxy = air.rxy
+
+    def state(self, i: int, b: slice | int = slice(None)) -> np.ndarray:
+        """Levels [0, K) at window frame i (frame t0 + i; -1 and -2 the start states), (B', 3, K, Nh)."""
+        if i == -1:
+            return self.x1[b]
+        if i == -2:
+            return self.x2[b]
+        A = self.A[i][b]
+        e1, e2 = self.e1[b], self.e2[b]
+        full = A[..., 0, :, None] + A[..., 1, :, None] * self.rxy[0] + A[..., 2, :, None] * self.rxy[1]
+        return full + self.h1[i][:, None] * e1 + self.h2[i][:, None] * e2

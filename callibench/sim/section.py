@@ -16,10 +16,10 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from ..contact import N_POINTS, canonicalize_contour
+from ..contact import N_POINTS, canonicalize_contour, canonicalize_contours
 from .params import BrushParams
 
-__all__ = ["footprint_contour"]
+__all__ = ["footprint_contour", "footprint_outline", "footprint_contours"]
 
 # A stray piece smaller than this share of the footprint area is dropped rather than
 # bridged by a convex hull (a lone bristle touching beside the main contact).
@@ -34,6 +34,21 @@ def _disc(radius_px: int) -> np.ndarray:
 def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     """Contact particle positions (n, 2) mm, n >= 1 -> the footprint contour (128, 2) mm,
     counter-clockwise, equal arc length, starting at polar angle nearest 0 about its centroid."""
+    return canonicalize_contour(footprint_outline(xy, params), N_POINTS)
+
+
+def footprint_contours(xys: list[np.ndarray], params: BrushParams) -> np.ndarray:
+    """:func:`footprint_contour` of many frames (a list of (n_i, 2) mm arrays, each n_i >= 1)
+    -> (len, 128, 2) mm: each frame's outline is traced on its own (:func:`footprint_outline`;
+    frames hold thousands of particles, so batching the grid placement only moves memory) and
+    the canonical layout of all outlines is computed at once (:func:`canonicalize_contours`);
+    equal to the frame-by-frame contours to float rounding (~1e-12 mm)."""
+    return canonicalize_contours([footprint_outline(xy, params) for xy in xys], N_POINTS)
+
+
+def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
+    """Contact particle positions (n, 2) mm, n >= 1 -> the footprint's traced outer boundary
+    (m, 2) mm, m >= 3, in the tracer's own orientation and start (not yet resampled)."""
     xy = np.asarray(xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
         raise ValueError(f"contact particles must have shape (n, 2) with n >= 1, got {xy.shape}")
@@ -42,14 +57,18 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     c = np.ascontiguousarray(xy.T)  # (2, n)
     lo = c.min(axis=1)
     hi = c.max(axis=1)
-    h = float(params.grid_mm)
+    h = max(float(params.grid_mm), float(np.max(hi - lo)) / 400.0)
+    return _trace(((c - lo[:, None]) * (1.0 / h)).astype(np.int64), lo, hi, h, params)
+
+
+def _trace(ij0: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> np.ndarray:
+    """Occupancy grid of cell h mm from the particles' cell offsets ij0 (2, n) (floor of
+    (xy - lo) / h) -> the traced outline (m, 2) mm, m >= 3."""
     close_mm = max(params.close_radius_mm, 0.6 * params.segment_mm)
-    # A coarser grid for very large footprints keeps the morphology cost bounded.
-    h = max(h, float(np.max(hi - lo)) / 400.0)
     r_splat = max(1, int(round(params.splat_radius_mm / h)))
     r_close = int(round(close_mm / h))
     margin = r_splat + r_close + 2
-    ij = ((c - lo[:, None]) * (1.0 / h)).astype(np.int64) + margin  # floor: offsets are >= 0
+    ij = ij0 + margin
     W = int(np.floor((hi[0] - lo[0]) / h)) + 2 * margin + 2
     H = int(np.floor((hi[1] - lo[1]) / h)) + 2 * margin + 2
     occ = np.zeros((H, W), dtype=np.uint8)
@@ -76,4 +95,4 @@ def footprint_contour(xy: np.ndarray, params: BrushParams) -> np.ndarray:
         c = mm.mean(axis=0)
         a = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
         mm = c + params.splat_radius_mm * np.stack([np.cos(a), np.sin(a)], axis=-1)
-    return canonicalize_contour(mm, N_POINTS)
+    return mm

@@ -31,14 +31,17 @@ from ..canvas import DEFAULT_CANVAS, Canvas
 from ..contact import N_POINTS, ContactStates, encode_canonical
 from ..geometry import quat_to_matrix
 from ..trajectory import UNIT_QUAT_TOL, Trajectory
-from .air import AIR_RELAX_TOL_MM, AirModel
+from .air import AIR_RELAX_TOL_MM, AirModel, UpperLevels
 from .brush import BrushGeometry, make_brush
 from .ink import InkAccumulator, frame_exposure
 from .params import BrushParams
 from .reference import W_SATURATION, run_particles_reference, unit2
-from .section import footprint_contour
+from .section import footprint_contour, footprint_contours
 
 __all__ = ["SimResult", "simulate", "simulate_batch", "prepare_poses", "ENGINES", "AIR_MODES"]
+
+#: Longest window of frames whose upper levels run in closed form (:class:`~callibench.sim.air.UpperLevels`).
+WINDOW_FRAMES = 192
 
 #: ``engine`` values: the fast loop, or the reference loop that rendered the committed rows.
 ENGINES = ("fast", "reference")
@@ -78,7 +81,8 @@ class SimResult:
     canvas: Canvas
     seed: int
     #: wall-clock seconds of the particle loop (a batch's share), the cross-sections and the ink;
-    #: "air_frames": frames of the batch run in closed-form air
+    #: "air_frames": frames of the batch run in closed-form air; "upper_frames": frames whose upper
+    #: levels ran in closed form (:class:`~callibench.sim.air.UpperLevels`), "upper_levels_mean" their mean count
     timings: dict[str, float] = field(default_factory=dict)
     #: (T,) bool, frames run in closed-form air (:mod:`callibench.sim.air`); all False for
     #: ``air="full"`` and the reference engine
@@ -296,11 +300,37 @@ def _run_particles(
     touched = True  # the previous frame had contact work (or is frame 0's placement)
     next_try = 1
     air_mask = np.zeros(T, dtype=bool)
+    # Upper levels in closed form while the tip works (UpperLevels): c0 is the first column
+    # integrated, lv0 the first level searched for contact (0 and F without a window).
+    win: UpperLevels | None = None
+    next_win = 1
+    c0, lv0 = F, 0
+    Rrest_key: np.ndarray | None = None
+    upper_lv = np.zeros(T, dtype=np.int64)  # levels run in closed form per frame (0: none)
+    Rrest = tgt
+
+    def close_window(i_last: int) -> None:
+        """Write the window's upper levels of frames t0 + i_last (x) and the one before (x_prev)."""
+        k = win.K
+        x.reshape(B, 3, P, Nh)[:, :, :k] = win.state(i_last)
+        x_prev.reshape(B, 3, P, Nh)[:, :, :k] = win.state(i_last - 1)
 
     t = 0
     while t < T:
+        air_try = air is not None and t >= next_try and not touched and air.candidate[t]
+        if win is not None and air_try:  # leave the window before trying cheap air
+            close_window(t - 1 - win.t0)
+            upper_lv[t : win.t_end] = 0
+            win, c0, lv0 = None, F, 0
+        if win is None and air is not None and t >= next_win and not air_try and t >= 1:
+            cand = UpperLevels(air, t, x.reshape(B, 3, P, Nh), x_prev.reshape(B, 3, P, Nh), WINDOW_FRAMES, pen_all)
+            if cand.ok:
+                win, c0, lv0 = cand, cand.K * Nh, cand.K
+                upper_lv[t : cand.t_end] = cand.K
+            else:
+                next_win = t + 16
         # Cheap air: from a relaxed, untouched state, run the candidate frames ahead in closed form.
-        if air is not None and t >= next_try and not touched and air.candidate[t]:
+        if air_try:
             A1, r1 = air.fit(x.reshape(B, 3, P, Nh))
             A2, r2 = air.fit(x_prev.reshape(B, 3, P, Nh))
             resid = max(r1, r2)
@@ -337,32 +367,39 @@ def _run_particles(
         Rt = Rf[:, t]  # (B, 3, 3)
         pt = pf[:, t]  # (B, 3)
         # Targets of eq. (1): p_t + R_t rest_k.
-        np.matmul(Rt, rest, out=tgt)
-        tgt += pt[:, :, None]
+        # R_t rest is kept while the rotation repeats (the /s protocol's brush never turns).
+        if Rrest_key is None or not np.array_equal(Rt, Rrest_key):
+            Rrest_key = Rt.copy()
+            Rrest = np.matmul(Rt, rest)
+        if win is None:
+            np.add(Rrest, pt[:, :, None], out=tgt)
+        else:
+            np.add(Rrest[:, :, c0:], pt[:, :, None], out=tgt[:, :, c0:])
         if t == 0:
             x[...] = tgt
             x_prev[...] = tgt
         else:
             # 1. Explicit integration of the free particles: x_hat = x + damping (x - x_prev).
-            tf = tmp[:, :, F:]
-            np.subtract(x[:, :, F:], x_prev[:, :, F:], out=tf)
+            tf = tmp[:, :, c0:]
+            np.subtract(x[:, :, c0:], x_prev[:, :, c0:], out=tf)
             x, x_prev = x_prev, x
-            xf = x[:, :, F:]
+            xf = x[:, :, c0:]
             np.multiply(tf, damping, out=xf)
-            xf += x_prev[:, :, F:]
+            xf += x_prev[:, :, c0:]
             # 3. Alignment projection, eq. (3): x_hat + s_k (p_tgt - x_hat).
-            np.subtract(tgt[:, :, F:], xf, out=tf)
-            tf *= gain_free
+            np.subtract(tgt[:, :, c0:], xf, out=tf)
+            tf *= gain_free[c0 - F:]
             xf += tf
             # 2. Root placement: the kinematic particles follow the handle rigidly.
-            x[:, :, :F] = tgt[:, :, :F]
+            if win is None:
+                x[:, :, :F] = tgt[:, :, :F]
         xl = x.reshape(B, 3, P, Nh)
         zl = xl[:, 2]  # (B, P, Nh)
-        zmin = zl.min(axis=-1)  # (B, P), before contact handling
-        lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P,) over the batch
+        zmin = zl[:, lv0:].min(axis=-1)  # (B, P - lv0), before contact handling
+        lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P - lv0,) over the batch
         low_lv = lowest <= eps
         # chi_t before contact handling drives w_t and the spreading (eq. 2).
-        k_low = int(low_lv.argmax()) if low_lv[-1] or low_lv.any() else P
+        k_low = lv0 + int(low_lv.argmax()) if low_lv.size and (low_lv[-1] or low_lv.any()) else P
         if k_low < P:
             chi_pred = np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2)) / M
         else:
@@ -402,7 +439,7 @@ def _run_particles(
         if k_low < P:  # below the paper implies within eps of it
             below = lowest < 0.0
             if below.any():
-                kz = int(below.argmax())
+                kz = lv0 + int(below.argmax())
                 np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
 
         # Contact bookkeeping over the levels that reach the paper: within eps before the
@@ -423,8 +460,8 @@ def _run_particles(
             counts = np.count_nonzero(now, axis=(1, 2))
             chi[:, t] = counts / M
             for b in range(B):
-                if counts[b]:
-                    contact_xy[b].append(xl[b, :2, kc:][:, now[b]].T)  # (n, 2), a view of a fresh copy
+                if counts[b]:  # (n, 2), a view of a fresh copy, in the order of a boolean mask
+                    contact_xy[b].append(np.compress(now[b].ravel(), xl[b, :2, kc:].reshape(2, -1), axis=1).T)
                 else:
                     contact_xy[b].append(empty)
             touched = True
@@ -435,17 +472,25 @@ def _run_particles(
             for b in range(B):
                 contact_xy[b].append(empty)
             touched = bool(any_pen)
+        if win is not None and t == win.t_end - 1:
+            close_window(t - win.t0)
+            win, c0, lv0 = None, F, 0
+            next_win = t + 1
         if rec is not None:
             rec[:, t] = x
+            if win is not None:
+                rec[:, t].reshape(B, 3, P, Nh)[:, :, : win.K] = win.state(t - win.t0)
         if t in last_frames:
             for b in np.flatnonzero(last == t):
                 final[b] = x[b]
+                if win is not None:
+                    final[b].reshape(3, P, Nh)[:, : win.K] = win.state(t - win.t0, b)
         t += 1
     if not np.all(np.isfinite(final)):
         raise FloatingPointError("bristle particles became non-finite; check BrushParams gains")
     final_out = final.reshape(B, 3, P, Nh).transpose(0, 3, 2, 1)  # (B, Nh, P, 3)
     rec_out = rec.reshape(B, T, 3, P, Nh).transpose(0, 1, 4, 3, 2) if rec is not None else None
-    return chi, contact_xy, final_out, rec_out, air_mask
+    return chi, contact_xy, final_out, rec_out, air_mask, upper_lv
 
 
 def simulate_batch(
@@ -508,8 +553,10 @@ def simulate_batch(
         final = fin.reshape(len(trajs), 3, Nh, P).transpose(0, 2, 3, 1)
         rec = rc.reshape(len(trajs), T, 3, Nh, P).transpose(0, 1, 3, 4, 2) if rc is not None else None
         air_mask = np.zeros(T, dtype=bool)
+        upper_lv = np.zeros(T, dtype=np.int64)
     else:
-        chi, contact_xy, final, rec, air_mask = _run_particles(geo, pos, R, vhat, last, record_particles, air == "cheap")
+        chi, contact_xy, final, rec, air_mask, upper_lv = _run_particles(geo, pos, R, vhat, last, record_particles,
+                                                                         air == "cheap")
     t_particles = time.perf_counter() - t0
 
     results = []
@@ -521,8 +568,12 @@ def simulate_batch(
         acc = InkAccumulator(canvas)
         exposure = frame_exposure(tr.t)
         t0 = time.perf_counter()
-        for t in np.flatnonzero(has):
-            contours[t] = footprint_contour(contact_xy[b][t], params)
+        on = np.flatnonzero(has)
+        if engine == "reference":  # frame by frame, as the committed rows were rendered
+            for t in on:
+                contours[t] = footprint_contour(contact_xy[b][t], params)
+        elif len(on):  # the canonical layout of all frames at once (equal to float rounding)
+            contours[on] = footprint_contours([contact_xy[b][t] for t in on], params)
         t1 = time.perf_counter()
         if ink:
             if engine == "reference":
@@ -553,7 +604,8 @@ def simulate_batch(
                 canvas=canvas,
                 seed=int(seed),
                 timings={"particles_s": t_particles / len(trajs), "sections_s": t_sec, "ink_s": t_ink,
-                         "air_frames": int(air_mask[:Tb].sum())},
+                         "air_frames": int(air_mask[:Tb].sum()), "upper_frames": int(np.count_nonzero(upper_lv[:Tb])),
+                         "upper_levels_mean": float(upper_lv[:Tb][upper_lv[:Tb] > 0].mean()) if upper_lv[:Tb].any() else 0.0},
                 air=air_mask[:Tb].copy(),
             )
         )
