@@ -323,3 +323,26 @@ def test_registered() -> None:
     reg = available_methods()
     assert reg["callimaster"].target.endswith("callimaster.method:CallimasterMethod")
     assert reg["callimaster-stage4"].target.endswith("callimaster.method:CallimasterStage4Method")
+
+
+def test_stage5_trains_through_the_real_loss_with_a_frozen_teacher(tmp_path: Path) -> None:
+    """Stage V at the tiny config through A2's L_real (frozen committed surrogate, 32 px render): the
+    loss is finite, the student moves, the Stage IV model it started from (and Omega_vel's teacher) does not."""
+    from callibench.baselines.callimaster.real_loss import RealLossWeights, default_surrogate
+    from callibench.baselines.callimaster.train_char import train_stage5
+
+    torch.manual_seed(0)
+    init = CharacterPredictor(TINY, UNorm.fit(_pseudo_arrays(4, TINY)["u"], np.array([2.0, 3.0, 2.5, 3.5])))
+    before = _params(init)
+    img = np.stack([_char_image(32)] * 4)
+    arrays = {"x": np.stack([prepare_input(i, TINY) for i in img]), "target_ink": img,
+              "skeleton_len_mm": np.full(4, 100.0, np.float32)}
+    st = {"epochs": 1, "batch_size": 2, "lr": 1e-3, "render_px": 32, "checkpoint_every": 5, "max_samples": None}
+    res = train_stage5(arrays, init, st, tmp_path / "s5", surrogate=default_surrogate(), weights=RealLossWeights(),
+                       seed=0, progress=False, log=lambda m: None)
+    assert res.finished and res.step == 2
+    row = res.rows[-1]
+    assert np.isfinite(row["train_loss"]) and {"train_img", "train_z", "train_vel"} <= set(row)
+    after = _params(res.model)
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    assert all(torch.equal(before[k], v) for k, v in _params(init).items())

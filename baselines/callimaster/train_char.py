@@ -142,7 +142,7 @@ def make_stage5_loss(teacher: CharacterPredictor | None, weights: Any, surrogate
                 teacher_xyz = teacher.decode(teacher(batch["x"]))[0]
         total, terms = real_loss_fn(xyz, R, out["contact_logit"], dur, batch["target_ink"], canvas, batch["skeleton_len_mm"],
                                     teacher_xyz, weights, surrogate=surrogate, render_px=render_px)
-        return {"loss": total, **{k: torch.tensor(float(v)) for k, v in terms.items()}}
+        return {**{k: torch.tensor(float(v)) for k, v in terms.items() if k != "loss"}, "loss": total}
 
     return loss
 
@@ -333,9 +333,10 @@ def run_stage4(args, conf, log) -> Path:
     st = conf["stage4"]
     g_phi = Path(args.g_phi)
     ps = build_pseudo_set(int(st["n_chars"]), image_px=mc.image_px, g_phi_dir=g_phi, seed=args.seed,
-                          cache=Path(args.cache), progress=not args.quiet)
+                          cache=Path(args.cache), progress=not args.quiet, appearance=bool(st.get("appearance", False)))
     arrays = {k: np.asarray(getattr(ps, k)) for k in ("x", "u", "contact", "phase", "duration")}
     info = {"n": int(len(arrays["x"])), "hash": array_hash(arrays["x"], arrays["u"]), "g_phi": _rel(g_phi),
+            "inputs": "appearance treatment without affine jitter" if st.get("appearance") else "clean font render",
             "chars_hash": hashlib.sha256("".join(map(str, ps.chars)).encode()).hexdigest()[:16], "metadata": _meta(ps),
             "synthetic_label": "pseudo-actions from g_phi on font characters (synthetic)"}
     log(f"stage IV data: {info['n']} pseudo-action characters, hash {info['hash']}")
