@@ -17,7 +17,8 @@ $CB evaluate --method oracle   --split collected --protocol s --data "$ROOT" --o
 $CB evaluate --method skeleton --split collected --protocol m --data "$ROOT" --out "$R" --quiet
 $CB evaluate --method skeleton --split collected --protocol s --data "$ROOT" --out "$R" --quiet
 $CB evaluate --method skeleton --split collected --protocol s --calibration callirewrite --data "$ROOT" --out "$R" --quiet
-# Table IV (robot replay on the default subset: the first 20 samples of collected).
+# Table IV (robot replay on the default subset: the first 20 samples of collected; robot protocol 2
+# inks what the arm executed with the sample's calligrapher's world brush, ink and paper).
 $CB replay --method oracle   --split collected --data "$ROOT" --subset default --out "$R" --quiet
 $CB replay --method skeleton --split collected --data "$ROOT" --subset default --out "$R" --quiet
 $CB check-results "$R"/*__"$DS"__collected__{s,m,s__sim,s__callirewrite}.jsonl
