@@ -187,6 +187,12 @@ def test_unlabeled_set_sources_no_test_chars_train_scans_only(tmp_path, monkeypa
     assert srcs[:6] == list(U.FONT_SOURCES) and all("synthetic" in x for x in s.source[8:])
     np.testing.assert_array_equal(s.x[:, 0], (s.target_ink >= 0.5).astype(np.float16))
     assert np.all(s.skeleton_len_mm > 0)
+    # Omega_len's reference for a font render is the clean render's skeleton, not the treated image's
+    from callibench.baselines.callimaster.priors import skeleton_length_mm
+    from callibench.data.fontdata import fit_image, load_character
+
+    assert s.ids[0].startswith("hanzi-writer/")
+    assert s.skeleton_len_mm[0] == pytest.approx(skeleton_length_mm(fit_image(load_character(s.chars[0]).ink)))
     # resumes from its chunks with the same images
     next(tmp_path.glob("unlabeled-*.npz")).unlink()
     s2 = U.build_unlabeled_set(8, synth_root=demo_root, image_px=64, cache=tmp_path, progress=False)

@@ -21,8 +21,11 @@ Two parts, never a test character:
 
 Per image: ``x`` = X = [I, S, D] (:func:`callibench.data.fontdata.features.image_features`) of
 the image area-resized to ``image_px``; ``target_ink`` = the same coverage at ``image_px`` (what
-Stage V's rendered ink must reproduce); ``skeleton_len_mm`` = length of the 256 px image's
-skeleton (:func:`.priors.skeleton_length_mm`), the reference of Omega_len.
+Stage V's rendered ink must reproduce); ``skeleton_len_mm`` = length of the skeleton of the
+256 px image (:func:`.priors.skeleton_length_mm`), the reference of Omega_len: for font renders
+of the clean render before the appearance treatment (dry brush and texture give the treated
+image's skeleton spurs: on 4,000 renders the treated skeletons' 95th percentile was 818-1,018 mm
+for four of the six sources against 469 mm for the v2 scans), for scans of the scan itself.
 
 :func:`build_unlabeled_set` writes chunks atomically under ``cache`` (resumable) and one
 final ``.npz`` reloaded on the next call.
@@ -46,7 +49,7 @@ from .data import resize_area
 __all__ = ["UNLABELED_VERSION", "FONT_SOURCES", "UnlabeledSet", "build_unlabeled_set", "font_character_order",
            "synth_train_rows", "check_no_test_leak"]
 
-UNLABELED_VERSION = 1
+UNLABELED_VERSION = 2  # 2: font skeleton lengths from the clean render
 #: Font sources in the order images cycle through them.
 FONT_SOURCES: tuple[str, ...] = ("hanzi-writer", "ma-shan-zheng", "long-cang", "zhi-mang-xing", "liu-jian-mao-cao", "clerical")
 CHUNK = 200
@@ -60,7 +63,8 @@ class UnlabeledSet:
     Attributes:
         x: (N, 3, P, P) float16 X = [I, S, D] at P = image_px.
         target_ink: (N, P, P) float16 coverage in [0, 1] at P.
-        skeleton_len_mm: (N,) skeleton length of the 256 px image, mm.
+        skeleton_len_mm: (N,) skeleton length of the 256 px image, mm (font renders: of the
+            clean render, before the appearance treatment).
         source: (N,) "font:<source>" or "synth:<root name>" per image (synthetic ones are the
             clerical renders and every CalliTraj-synth scan).
         ids: (N,) "<source>/<char>" for font renders, the sample id for scans.
@@ -183,14 +187,16 @@ class _Renderer:
         return (image, "ok") if status.ok else (None, status.status)
 
 
-def _features_row(image256: np.ndarray, px: int) -> tuple[np.ndarray, np.ndarray, float]:
+def _features_row(image256: np.ndarray, px: int, geometry256: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """X and target at ``px`` of ``image256``; skeleton length of ``geometry256`` (default the image itself)."""
     from callibench.data.fontdata.features import image_features
 
     from .priors import skeleton_length_mm
 
     img = np.clip(np.asarray(image256, np.float32), 0.0, 1.0)
+    geo = img if geometry256 is None else np.clip(np.asarray(geometry256, np.float32), 0.0, 1.0)
     small = np.clip(resize_area(img, px), 0.0, 1.0)
-    return image_features(small).astype(np.float16), small.astype(np.float16), skeleton_length_mm(img, DEFAULT_CANVAS.size_mm)
+    return image_features(small).astype(np.float16), small.astype(np.float16), skeleton_length_mm(geo, DEFAULT_CANVAS.size_mm)
 
 
 def synth_train_rows(synth_root: str | Path) -> list[tuple[str, str, str]]:
@@ -279,7 +285,7 @@ def build_unlabeled_set(n_font: int, *, synth_root: str | Path | None, image_px:
                         skipped[sources[r]][status] = skipped[sources[r]].get(status, 0) + 1
                 assert ch not in test
                 treated = apply_appearance(image, seed=int(seed * 1_000_003 + i))
-                x, t, s = _features_row(treated, image_px)
+                x, t, s = _features_row(treated, image_px, geometry256=image)
                 xs.append(x)
                 ts.append(t)
                 sk.append(s)
