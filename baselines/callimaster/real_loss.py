@@ -49,8 +49,9 @@ from .priors import Z_BAND_MM, contact_path_length, omega_break, omega_len, omeg
 
 __all__ = ["RealLossWeights", "matrix_to_quat_torch", "frames_at_rate", "default_surrogate", "real_loss"]
 
-#: Longest character the loss renders, frames at 120 Hz (30 s; the longest v2 train log is 27.4 s).
-MAX_FRAMES = 3600
+#: Longest character the loss renders, frames at 120 Hz (33.3 s; the longest v2 train log is 27.4 s, the
+#: longest of the 1,000 cached pseudo-actions 30.3 s).
+MAX_FRAMES = 4000
 
 
 @dataclass(frozen=True)
