@@ -65,13 +65,17 @@ def test_native_gradients_equal_the_torch_renderer_in_float64():
     # One frame per chunk: the torch renderer then evaluates each frame on exactly its own window, as
     # the kernel does (with larger chunks it also adds the chunk's padding pixels, below the margin bound).
     one_frame = RasterSettings(backend="torch", chunk_elems=1)
-    for name, s in (("torch", one_frame), ("native", NATIVE)):
+    # By default (no clamp) the kernel computes the torch renderer's function exactly (its per-pixel
+    # segment pruning is exact); a clamp of the distance at 16 eps moves it by < sigmoid(-16).
+    clamped = RasterSettings(backend="native", sdf_clamp=16.0)
+    for name, s in (("torch", one_frame), ("native", NATIVE), ("clamped", clamped)):
         loss = image_loss(render_states(*st, DEFAULT_CANVAS, s), tgt)["loss"]
         grads[name] = torch.autograd.grad(loss, st)
-    for ga, gb in zip(grads["torch"], grads["native"]):
+    for ga, gb, gc in zip(grads["torch"], grads["native"], grads["clamped"]):
         scale = float(ga.abs().max())
         assert scale > 0
         assert float((ga - gb).abs().max()) <= 1e-10 * scale
+        assert float((ga - gc).abs().max()) <= 1e-4 * scale
 
 
 def test_native_gradcheck_with_exposure():
@@ -144,3 +148,38 @@ def test_mixed_dtypes_are_promoted_as_the_torch_renderer_does():
     b = render_states(c, mu.double(), sigma, F.double(), DEFAULT_CANVAS, NATIVE)
     # (the torch renderer adds its chunk padding pixels, below the margin bound: hence 1e-4, not rounding)
     assert b.dtype == torch.float64 and float(b.max()) > 0.5 and float((a - b).abs().max()) <= 1e-4
+
+
+def test_pruned_search_finds_the_nearest_segment_of_every_pixel():
+    # Shapes where the previous pixel's nearest segment is a poor guess (spikes, a thin concave
+    # comb, duplicate and zero-length segments): unclamped, the kernel equals the torch renderer to
+    # rounding on every pixel, so no pixel's minimiser was pruned away.
+    cv = Canvas(20.0, 96)
+    ang = torch.linspace(0, 2 * np.pi, 129, dtype=torch.float64)[:-1]
+    r = 3.0 + 2.5 * torch.sin(9 * ang).clamp(min=0) ** 8  # spikes
+    star = torch.stack([r * torch.cos(ang), r * torch.sin(ang)], -1) + 10.0
+    comb = star.clone()
+    comb[::4] = comb[::4] * 0.2 + 8.0  # teeth pulled in: a concave comb
+    flat = star.clone()
+    flat[40:60] = flat[40:41]  # zero-length segments
+    poly = torch.stack([star, comb, flat])[None]
+    gate = torch.tensor([[1.0, 0.8, 0.6]], dtype=torch.float64)
+    unclamped = RasterSettings(backend="native", sdf_clamp=None, eps_mm=0.1)
+    one_frame = RasterSettings(backend="torch", chunk_elems=1, eps_mm=0.1)
+    a = render_contours(poly, gate, cv, one_frame)
+    b = render_contours(poly, gate, cv, unclamped)
+    assert float(a.max()) > 0.9
+    assert float((a - b).abs().max()) <= 1e-12
+
+
+def test_clamped_distance_gradcheck():
+    # The clamp min(d, cap) is part of the function: its gradient (zero beyond the cap) checks out.
+    cv = Canvas(8.0, 16)
+    ang = torch.linspace(0, 2 * np.pi, 25, dtype=torch.float64)[:-1]
+    base = torch.stack([2.0 * torch.cos(ang), 1.2 * torch.sin(ang)], -1) + 4.0
+    poly = base[None, None].clone().requires_grad_()
+    gate = torch.tensor([[0.9]], dtype=torch.float64, requires_grad=True)
+    st = RasterSettings(eps_mm=0.4, backend="native", sdf_clamp=2.0)  # cap 0.8 mm: many pixels clamped
+    assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st), (poly, gate), atol=1e-6)
+    with pytest.raises(ValueError, match="sdf_clamp"):
+        render_contours(poly, gate, cv, RasterSettings(backend="native", sdf_clamp=0.0))

@@ -102,6 +102,12 @@ class RasterSettings:
             fewer segments, but 64 points sample the 16th harmonic at only 4 points per
             period, so chords cut its corners (measured at k = 2 on surrogate footprints:
             per-pixel coverage off by up to 0.25, ink IoU 0.992 against k = 1).
+        sdf_clamp: native kernel only: None (default) the torch renderer's function and gradient
+            exactly (each pixel searches only the segment groups that can hold its nearest
+            segment, which is exact); a number k: the distance enters as min(d, k eps), so that
+            no segment farther than k eps is searched (alpha moves by at most sigmoid(-k), 1.1e-7
+            at k = 16, but through 1 / (1 - cover) the gradient by up to ~2e-5 relative; measured
+            at 256 px on surrogate-like footprints it saves ~2 % of the kernel's time).
     """
 
     eps_mm: float | None = None
@@ -113,6 +119,7 @@ class RasterSettings:
     checkpoint: bool = False
     contour_stride: int = 1
     backend: str = "auto"
+    sdf_clamp: float | None = None
 
 
 def _fourier_basis(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -298,8 +305,11 @@ def render_contours(
                                f"(g++ or c++ on PATH): {raster_native.unavailable_reason() or f'got {dev.type} {dt}'}")
         if usable:
             ex_k = ex[idx] if exposure is not None else None
+            if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
+                raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
+            cap = float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px
             total = raster_native.window_logs_total(poly[idx], g[idx], ex_k, idx // T, r0, c0, hh, ww, B, H, W,
-                                                    1.0 / eps_px, _MAX_COVER)
+                                                    1.0 / eps_px, _MAX_COVER, cap)
             return 1.0 - torch.exp(total)
     with torch.no_grad():
         order = torch.argsort(hh * ww, descending=True)

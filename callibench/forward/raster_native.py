@@ -35,7 +35,7 @@ def _get() -> ctypes.CDLL | None:
     lib = native.load("raster")
     if lib is not None and not _configured:
         p, i64, dbl, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_int
-        common = [p, p, p, p, p, p, p, p, i64, i64, dbl, dbl]
+        common = [p, p, p, p, p, p, p, p, i64, i64, dbl, dbl, dbl]
         for suffix in ("f32", "f64"):
             getattr(lib, f"cb_raster_forward_{suffix}").argtypes = common + [p, i64, i64, p, p, p, p, p, i32]
             getattr(lib, f"cb_raster_backward_{suffix}").argtypes = common + [p, p, p, p, p, p, p, i32, i32]
@@ -67,7 +67,7 @@ class _WindowLogs(torch.autograd.Function):
     """(poly, gate, ex) -> flat window logs L, with the window layout passed as constant tensors."""
 
     @staticmethod
-    def forward(ctx, poly, gate, ex, r0, c0, hh, ww, off, b, H, W, flat, S, inv_eps, max_cover):  # type: ignore[override]
+    def forward(ctx, poly, gate, ex, r0, c0, hh, ww, off, b, H, W, flat, S, inv_eps, max_cover, cap):  # type: ignore[override]
         lib = _get()
         poly, gate, ex = poly.detach().contiguous(), gate.detach().contiguous(), ex.detach().contiguous()
         n, P = poly.shape[0], poly.shape[1]
@@ -77,16 +77,16 @@ class _WindowLogs(torch.autograd.Function):
         dist = torch.empty(S, dtype=poly.dtype)
         fn = lib.cb_raster_forward_f32 if poly.dtype == torch.float32 else lib.cb_raster_forward_f64
         fn(_ptr(poly), _ptr(gate), _ptr(ex), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P, inv_eps,
-           max_cover, _ptr(b), H, W, _ptr(out), _ptr(nearest), _ptr(flat), _ptr(alpha), _ptr(dist),
+           max_cover, cap, _ptr(b), H, W, _ptr(out), _ptr(nearest), _ptr(flat), _ptr(alpha), _ptr(dist),
            torch.get_num_threads())
         ctx.save_for_backward(poly, gate, ex, r0, c0, hh, ww, off, nearest, alpha, dist)
-        ctx.consts = (inv_eps, max_cover)
+        ctx.consts = (inv_eps, max_cover, cap)
         return out
 
     @staticmethod
     def backward(ctx, grad_out):  # type: ignore[override]
         poly, gate, ex, r0, c0, hh, ww, off, nearest, alpha, dist = ctx.saved_tensors
-        inv_eps, max_cover = ctx.consts
+        inv_eps, max_cover, cap = ctx.consts
         lib = _get()
         grad_out = grad_out.contiguous().to(poly.dtype)
         n, P = poly.shape[0], poly.shape[1]
@@ -95,14 +95,15 @@ class _WindowLogs(torch.autograd.Function):
         ge = torch.empty_like(ex)
         fn = lib.cb_raster_backward_f32 if poly.dtype == torch.float32 else lib.cb_raster_backward_f64
         fn(_ptr(poly), _ptr(gate), _ptr(ex), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P, inv_eps,
-           max_cover, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(grad_out), _ptr(gp), _ptr(gg), _ptr(ge),
+           max_cover, cap, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(grad_out), _ptr(gp), _ptr(gg), _ptr(ge),
            int(ctx.needs_input_grad[2]), torch.get_num_threads())
-        return (gp, gg, ge if ctx.needs_input_grad[2] else None) + (None,) * 12
+        return (gp, gg, ge if ctx.needs_input_grad[2] else None) + (None,) * 13
 
 
 def window_logs_total(
     poly: torch.Tensor, gate: torch.Tensor, exposure: torch.Tensor | None, b: torch.Tensor, r0: torch.Tensor,
     c0: torch.Tensor, hh: torch.Tensor, ww: torch.Tensor, B: int, H: int, W: int, inv_eps: float, max_cover: float,
+    cap: float = float("inf"),
 ) -> torch.Tensor:
     """Sum over frames of exposure x log(1 - min(g alpha, max_cover)) on each frame's window.
 
@@ -111,7 +112,9 @@ def window_logs_total(
             float32 or float64, finite). gate: (n,) gates. exposure: (n,) >= 0 or None (= 1).
         b: (n,) batch item of each frame. r0, c0, hh, ww: (n,) int64 window origin (row, column)
             and size, inside the (H, W) canvas, each >= 1.
-        inv_eps: 1 / eps in 1/px. max_cover: coverage clamp below 1.
+        inv_eps: 1 / eps in 1/px. max_cover: coverage clamp below 1. cap: the distance enters as
+            min(d, cap) px (inf: unclamped); each tile of pixels searches only the segments that
+            can be its pixels' nearest within it.
 
     Returns:
         (B, H, W) log-transmittance (<= 0), differentiable w.r.t. ``poly``, ``gate`` and ``exposure``.
@@ -130,6 +133,6 @@ def window_logs_total(
     total = torch.zeros(B * H * W, dtype=dt)
     if S:
         logs = _WindowLogs.apply(poly, gate, ex.to(dt), r0, c0, hh, ww, off, b, int(H), int(W), flat, S,
-                                 float(inv_eps), float(max_cover))
+                                 float(inv_eps), float(max_cover), float(cap))
         total = total.index_add(0, flat, logs)
     return total.reshape(B, H, W)
