@@ -11,7 +11,8 @@ bootstrap interval) for:
   and ``dilate 2/4 px`` (grey erosion / dilation of the coverage by a disc of that radius),
   ``largest component removed`` (the largest 8-connected ink region, with its anti-aliased
   rim, set to paper), ``one stroke removed`` (where the split's strokes are known: the
-  synthetic Clerical set, whose strokes are filled one by one; the stroke of median area is
+  clean renders of the synthetic Clerical set, ``clerical-clean``, whose strokes are filled
+  one by one (not its scans, ``clerical``, which the appearance jitter moves); the stroke of median area is
   left out), ``other character`` (the next sample's reference, cyclically).
 
 A damage "moves" a metric when its mean goes at least :data:`MOVE_FRACTION` of the way
@@ -372,9 +373,10 @@ the split's samples [percentile bootstrap 95% interval, the leaderboard's]. Dama
 px` moves the ink d px right (paper fills the gap); `erode`/`dilate r px` is a grey min/max
 filter with a disc of radius r (256 px cell: 1 px = 0.3125 mm); `largest component removed`
 sets the largest 8-connected ink region (coverage >= 0.5) and its rim to paper; `one stroke
-removed` leaves out the stroke of median area where strokes are known (the synthetic Clerical
-set, filled stroke by stroke; n/a elsewhere: font glyphs and simulated ink carry no stroke
-segmentation); `other character` scores the next sample's reference. The "moves" lines give, per
+removed` leaves out the stroke of median area where strokes are known (the clean renders of
+the synthetic Clerical set, `clerical-clean`, filled stroke by stroke; n/a elsewhere: font
+glyphs, simulated ink and the scans of the script sets, which the appearance jitter moves off
+the stroke masks, carry no stroke segmentation); `other character` scores the next sample's reference. The "moves" lines give, per
 metric, the fraction of the way from the reference's value to the blank prediction's.
 `boundary_f` (2 px tolerance) cannot see an edge moved by 2 px or less, and along the shift
 ladder it can rise again once the shift nears the stroke width (a shifted edge then lands on
@@ -414,7 +416,9 @@ def split_samples(dataset: str, split: str, dataset_hash: str,
         if smp.image is None:
             continue
         strokes = None
-        if dataset == "fonts" and split == "clerical":
+        if dataset == "fonts" and split == "clerical-clean":
+            # The clean render's strokes; the scans (split "clerical") are jittered by up to 2.6 px,
+            # so these masks do not line up with them and their strokes count as unknown.
             strokes = clerical_strokes(smp.meta["character"], smp.canvas)
         out.append(ScaleSample(sid, smp.image.astype(np.float32), smp.canvas, strokes))
     return out, note
