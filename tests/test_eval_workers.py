@@ -187,3 +187,24 @@ def test_table1_script_refuses_a_bad_shard_in_one_line(capsys):
     assert mod.main(["--shard", "3/2"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--shard" in err and "3/2" in err
+
+
+def test_a_dead_workers_row_records_why_its_finish_hook_failed():
+    # The parent writes a dead worker's row itself; the run's finish hook (the robot's fields) may
+    # need state only the worker had. The row still counts and says why the fields are missing.
+    from types import SimpleNamespace
+
+    from callibench.eval.pool import _dead_worker_row
+
+    def needs_scene(w, ctx):
+        w.extra["robot"] = {"arm": ctx.state["scene"]}
+
+    ctx = SimpleNamespace(timing_keys=("predict_s",), state={"finish": needs_scene}, base={"method": "m"})
+    row = _dead_worker_row(ctx, "s1")
+    assert row["failure"]["stage"] == WORKER_STAGE and "died" in row["failure"]["error"]
+    assert row["failure"]["finish_error"] == "KeyError: 'scene'"
+    assert "robot" not in row and row["sample_id"] == "s1" and row["timings"] == {"predict_s": None}
+    # a hook that can run adds its fields and no finish_error
+    ctx.state["scene"] = "panda"
+    row = _dead_worker_row(ctx, "s2")
+    assert row["robot"] == {"arm": "panda"} and "finish_error" not in row["failure"]

@@ -12,7 +12,9 @@ Failures: a stage raising inside a worker is already a failure row (``run_sample
 A worker that dies (killed, segfault, out of memory) breaks the pool
 (:class:`~concurrent.futures.process.BrokenProcessPool`): the samples that were in flight are
 rerun one at a time in a one-worker pool, so the one that kills its worker alone gets the
-failure row ``{"stage": "worker", ...}`` and the others their normal rows; then a new pool
+failure row ``{"stage": "worker", ...}`` and the others their normal rows (if the run's per-row
+finish hook cannot run in the parent, e.g. the robot's fields need the worker's scene, the
+failure says why under ``finish_error``); then a new pool
 goes on with the rest. The parent only waits on futures, which a dead worker resolves, so it
 never hangs on one. A ``setup`` that raises in a worker ends the run with that error, as it
 does in one process.
@@ -91,8 +93,9 @@ def _dead_worker_row(ctx: Any, sample_id: str) -> dict[str, Any]:
     if hook is not None:
         try:
             hook(w, ctx)
-        except Exception:  # e.g. the robot's fields need the scene the dead worker held: the row still counts
-            pass
+        except Exception as e:  # e.g. the robot's fields need the scene the dead worker held: the row
+            # still counts, and says why the hook's fields (the robot rows' ``robot``) are missing
+            w.failure["finish_error"] = f"{type(e).__name__}: {e}"
     return finish_row(w, ctx)
 
 
