@@ -9,6 +9,7 @@ the particle simulator's; ``--summary`` also writes those numbers as JSON.
 
     .venv/bin/python scripts/table1_forward_models.py --data ROOT [--split collected]
         [--checkpoint callibench/assets/surrogate/small] [--out leaderboard/results] [--limit N] [--shard i/n]
+        [--workers N]
 """
 
 from __future__ import annotations
@@ -35,12 +36,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shard", default="0/1", help="i/n: every n-th sample starting at i, into its own files "
                     "(merge them with `callibench merge-results`)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--workers", default="1", help="worker processes per model (default 1: this process); the "
+                    "files equal a one-process run's except timings")
     ap.add_argument("--summary", type=Path, default=None, help="also write the means and drops as JSON here")
     args = ap.parse_args(argv)
+    from callibench.eval.pool import check_workers
     from callibench.eval.results import parse_shard
 
     try:
         shard = parse_shard(args.shard)
+        workers = check_workers(args.workers)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -60,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     if "enc" not in METRICS:
         print("note: no 'enc' metric is registered in callibench.metrics; Table I has no Enc column", file=sys.stderr)
     res = run_table1(root, models, args.out, split=args.split, seed=args.seed, limit=args.limit, shard=shard,
-                     log=lambda s: print(s, file=sys.stderr, flush=True))
+                     log=lambda s: print(s, file=sys.stderr, flush=True), workers=workers)
     rows = [r for rs in res["rows"].values() for r in rs]
     print(to_markdown(summarize(rows)))
     summ = fidelity_summary(res)

@@ -208,3 +208,41 @@ def test_a_dead_workers_row_records_why_its_finish_hook_failed():
     ctx.state["scene"] = "panda"
     row = _dead_worker_row(ctx, "s2")
     assert row["robot"] == {"arm": "panda"} and "finish_error" not in row["failure"]
+
+
+def test_table1_with_workers_writes_the_one_process_files(demo_root, tmp_path):
+    import pickle
+
+    from callibench.eval.table1 import make_models, run_table1
+
+    ck = Path(__file__).resolve().parents[1] / "callibench" / "assets" / "surrogate" / "small"
+    models = make_models(ck, names=["centerline", "surrogate", "particle"])
+    # The models are closures; they pickle as their recipe and come back as the same model.
+    for m in models:
+        back = pickle.loads(pickle.dumps(m))
+        assert (back.name, back.version, back.protocol.to_dict()) == (m.name, m.version, m.protocol.to_dict())
+    models = models[:2]  # the particle model's default brush is too slow for a unit test
+    one = run_table1(demo_root, models, tmp_path / "w1", limit=2, log=lambda s: None)
+    two = run_table1(demo_root, models, tmp_path / "w2", limit=2, log=lambda s: None, workers=2)
+    for m in models:
+        fa, fb = Path(one["files"][m.name]), Path(two["files"][m.name])
+        assert fa.name == fb.name
+        la, lb = _lines(fa), _lines(fb)
+        assert len(la) == 2 and all(r["failure"] is None for r in la)
+        assert la == lb  # same rows, same order, except timings
+    assert one["pairs"] == two["pairs"]
+    # a rerun with workers finds every sample done
+    again = run_table1(demo_root, models, tmp_path / "w2", limit=2, log=lambda s: None, workers=2)
+    assert all(len(v) == 2 for v in again["rows"].values())
+
+
+def test_table1_script_refuses_bad_workers_in_one_line(capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("table1_script", Path(__file__).resolve().parents[1]
+                                                  / "scripts" / "table1_forward_models.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--workers", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--workers" in err

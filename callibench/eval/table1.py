@@ -93,6 +93,9 @@ class ForwardModel:
         render: ``render(traj, canvas) -> float32 (H, W)`` coverage in [0, 1].
         output: the output kind recorded in rows ("ink": a forward model outputs an image).
         uses_reference: False (the model sees the recorded trajectory, never the scan).
+        recipe: for the models of :func:`make_models`, the arguments that rebuild the model
+            (checkpoint, seed, name, calibration): it pickles as that recipe, so that a spawned
+            worker process rebuilds it (``render`` is a closure); None: pickled as it is.
     """
 
     name: str
@@ -101,6 +104,17 @@ class ForwardModel:
     render: Callable[[Trajectory, Canvas], np.ndarray]
     output: str = "ink"
     uses_reference: bool = False
+    recipe: tuple[str, int, str, str] | None = None
+
+    def __reduce__(self) -> Any:
+        if self.recipe is None:
+            return super().__reduce__()
+        return (_rebuild_model, self.recipe)
+
+
+def _rebuild_model(checkpoint: str, seed: int, name: str, calibration: str) -> ForwardModel:
+    """The model ``name`` of :func:`make_models` (how a :class:`ForwardModel` unpickles)."""
+    return make_models(checkpoint, seed=seed, names=[name], calibration=calibration)[0]
 
 
 def depth_to_width(cal: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -197,7 +211,8 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
 
             prot = ForwardProtocol("centerline", None, {"calibration": calibration,
                                                         "calibration_hash": calibration_hash(cal), "edge_px": 1.0})
-            models.append(ForwardModel("centerline", f"{TABLE1_VERSION}+cal.{calibration_hash(cal)}", prot, render_cl))
+            models.append(ForwardModel("centerline", f"{TABLE1_VERSION}+cal.{calibration_hash(cal)}", prot, render_cl,
+                                       recipe=(str(checkpoint), int(seed), n, calibration)))
         elif n == "particle":
             # Rendered exactly as protocol /s renders a 6-DoF prediction (its rate, substeps, brush
             # and seed), so the oracle's /s row on a split is this row, sample for sample.
@@ -209,7 +224,8 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
             prot = ForwardProtocol("particle", s_proto.rate_hz,
                                    {"brush_hash": brush_hash(params), "simulator_version": sim_v, "seed": int(seed),
                                     "as_protocol": "s", "s_protocol_hash": s_proto.settings_hash()}, params)
-            models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim))
+            models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim,
+                                       recipe=(str(checkpoint), int(seed), n, calibration)))
         else:
             assert model is not None and cfg is not None
             ck = file_sha256(Path(checkpoint) / "model.safetensors")[:16]
@@ -221,7 +237,8 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
             prot = ForwardProtocol("surrogate", rate, {"checkpoint_hash": ck, "config": cfg.get("model", {}).get("name"),
                                                        "teacher_simulator_version": cfg.get("simulator_version"),
                                                        "renderer": "soft-sdf eps=0.25px tau_c=0.05"}, params)
-            models.append(ForwardModel("surrogate", f"{TABLE1_VERSION}+ck.{ck}", prot, render_sur))
+            models.append(ForwardModel("surrogate", f"{TABLE1_VERSION}+ck.{ck}", prot, render_sur,
+                                       recipe=(str(checkpoint), int(seed), n, calibration)))
     return models
 
 
@@ -263,6 +280,7 @@ def run_table1(
     limit: int | None = None,
     shard: tuple[int, int] = (0, 1),
     log: Callable[[str], None] = print,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Drive every model with the split's recorded trajectories; append rows to ``out_dir``.
 
@@ -275,6 +293,12 @@ def run_table1(
 
     ``shard`` (i, n) runs the ids at positions i, i + n, ... of the (limited) split into
     ``..._shard-i-of-n.jsonl`` files (``callibench merge-results`` puts them back together).
+
+    ``workers`` > 1 runs each model's samples over that many spawned processes
+    (:func:`callibench.eval.pool.pool_rows`; the models must pickle, as those of
+    :func:`make_models` do, by their recipe), one model after the other; this process alone
+    appends, in the split's order, so every file is the one-process file except timings (each
+    worker loads its samples itself, once per model).
 
     Returns {"rows": {model: [rows of this run]}, "pairs": per-sample IoU and clDice of the
     surrogate's saved ink against the particle simulator's (samples where both have one),
@@ -312,7 +336,18 @@ def run_table1(
                                       out_dir, base, stages)
             done[m.name] = {r["sample_id"] for r in old if line_key(r) == line_key(base)}
         t_start = time.perf_counter()
-        for k, sid in enumerate(ids):
+        if workers > 1:
+            from .pool import pool_rows
+
+            for m in models:
+                todo_m = [sid for sid in ids if sid not in done[m.name]]
+                for k, (sid, row) in enumerate(pool_rows(ctxs[m.name], todo_m, workers)):
+                    append_row(files[m.name], row)
+                    log(f"[{m.name} {k + 1}/{len(todo_m)}] {sid} ({time.perf_counter() - t_start:.0f} s)")
+            ids_loop: Sequence[str] = ()
+        else:
+            ids_loop = ids
+        for k, sid in enumerate(ids_loop):
             todo = [m for m in models if sid not in done[m.name]]
             if not todo:
                 continue
