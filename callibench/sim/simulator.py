@@ -433,7 +433,11 @@ def _run_particles(
             off = np.matmul(coef, rows)  # (B, K, 2 Nh)
             xl[:, 0, k0:] += off[:, :, :Nh]
             xl[:, 1, k0:] += off[:, :, Nh:]
-            zl[:, k0:][pen[:, k0:]] = 0.0
+            pk = pen[:, k0:]
+            if pk.all():  # the usual case: every level from the first penetrating one down
+                zl[:, k0:] = 0.0
+            else:
+                zl[:, k0:][pk] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
         if k_low < P:  # below the paper implies within eps of it
