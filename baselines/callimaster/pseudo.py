@@ -18,8 +18,8 @@ For one font character (hanzi-writer stroke data, never a test character):
    the CalliTraj-synth writer plans for its Regular calligraphers
    (:mod:`callibench.data.synth.writer`, :mod:`callibench.data.synth.styles`), so a pseudo-action
    moves in the air the way the synthetic data that trained g_phi does:
-   clearance 14 mm (the synth-reg01 habit; the train split's per-log peak height has median
-   14.4 mm, range 10.3-19.7 mm over 40 logs), move time 0.2 s + distance / 120 mm/s + peak / 150 mm/s
+   clearance 14 mm (the synth-reg01 habit; the per-log peak height of the 540 v2 train logs has
+   median 13.5 mm, 5-95 % 5.8-21.2 mm), move time 0.2 s + distance / 120 mm/s + peak / 150 mm/s
    (the writer's formula, 120 mm/s being its Regular air speed), 0.25 s for the first
    descent and the last rise (the writer's).
 4. **Resampling** to T = 384 points uniformly in time over the whole duration (positions
