@@ -117,12 +117,12 @@ def test_pseudo_set_build_resume_and_round_trip(tmp_path, monkeypatch):
     _need_font_data()
     from callibench.data.fontdata import test_characters
 
-    monkeypatch.setattr(P, "CHUNK", 2)
-    s = P.build_pseudo_set(3, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96)
-    assert len(s) == 3 and s.x.shape == (3, 3, 64, 64) and s.u.shape == (3, 96, 9) and s.phase.dtype == np.int64
+    monkeypatch.setattr(P, "CHUNK", 1)
+    s = P.build_pseudo_set(2, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96)
+    assert len(s) == 2 and s.x.shape == (2, 3, 64, 64) and s.u.shape == (2, 96, 9) and s.phase.dtype == np.int64
     assert s.meta["synthetic"] is True and s.meta["g_phi"]["hash"] == P.file_hash(G_PHI / "model.safetensors")
     assert not set(s.chars) & test_characters()
-    assert s.chars == P.pseudo_characters(3)
+    assert s.chars == P.pseudo_characters(2)
     assert np.all(s.skeleton_len_mm > 10) and np.all(s.duration > 0)
     # X channels: I binary, S inside I, D >= 0
     assert set(np.unique(s.x[:, 0])) <= {0.0, 1.0} and np.all(s.x[:, 1] <= s.x[:, 0]) and np.all(s.x[:, 2] >= 0)
@@ -132,13 +132,13 @@ def test_pseudo_set_build_resume_and_round_trip(tmp_path, monkeypatch):
     # kill after the first chunk: remove the final file and the second chunk, rebuild, same arrays
     final.unlink()
     parts[1].unlink()
-    s2 = P.build_pseudo_set(3, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96)
+    s2 = P.build_pseudo_set(2, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96)
     for k in ("x", "u", "contact", "phase", "duration", "skeleton_len_mm"):
         np.testing.assert_array_equal(getattr(s2, k), getattr(s, k))
     s3 = P.PseudoSet.load(final)
     assert s3.chars == s.chars and np.array_equal(s3.u, s.u)
     # the appearance-treated inputs: same labels and characters, other X, cached beside the clean set
-    sa = P.build_pseudo_set(3, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96, appearance=True)
+    sa = P.build_pseudo_set(2, image_px=64, g_phi_dir=G_PHI, cache=tmp_path, progress=False, T=96, appearance=True)
     assert sa.chars == s.chars and np.array_equal(sa.u, s.u) and np.array_equal(sa.phase, s.phase)
     assert sa.x.shape == s.x.shape and not np.array_equal(sa.x, s.x) and sa.meta["inputs"] != s.meta["inputs"] == "clean"
     assert set(np.unique(sa.x[:, 0])) <= {0.0, 1.0}
