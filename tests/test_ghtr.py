@@ -1,5 +1,6 @@
-"""ghtr (G-HTR reimplemented): character graphs on hand-checkable shapes, labels, the decoder's
-numpy steps against the torch forward pass, the step cap, weights files, the method."""
+"""ghtr (G-HTR reimplemented): character graphs on hand-checkable shapes, labels and coverage
+targets, the decoder's numpy steps against the torch forward pass, the visited-node mask, the
+coverage loss, the step cap, weights files, the method."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from skimage.morphology import skeletonize
 from callibench.baselines.ghtr.data import FontSample
 from callibench.baselines.ghtr.evaluate import order_scores, penup_f1
 from callibench.baselines.ghtr.graph import EDGE_TYPES, KINDS, GraphConfig, GraphError, build_graph
-from callibench.baselines.ghtr.labels import stroke_times, visit_labels
+from callibench.baselines.ghtr.labels import coverage_labels, stroke_times, visit_labels
 from callibench.baselines.ghtr.method import GHTRMethod, sequence_to_centerline
-from callibench.baselines.ghtr.model import GHTRNet, ModelConfig, collate, decode_greedy
+from callibench.baselines.ghtr.model import GHTRNet, ModelConfig, collate, decode_greedy, skeleton_adjacency
+from callibench.baselines.ghtr.labels import VisitLabels
+from callibench.baselines.ghtr.model import GraphBatch
 from callibench.baselines.ghtr.train import VisitData, make_loss
 from callibench.baselines.ghtr.weights import WeightsError, load_weights, save_weights
 from callibench.canvas import DEFAULT_CANVAS
@@ -152,6 +155,45 @@ def test_visit_labels_follow_the_medians():
         visit_labels(g, [], [])
 
 
+def _point_to_polyline(p: np.ndarray, poly: np.ndarray, n: int = 4000) -> float:
+    """Distance from p to a polyline by dense sampling (an independent reference)."""
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.column_stack([np.interp(np.linspace(0, s[-1], n), s, poly[:, k]) for k in range(2)])
+    return float(np.min(np.linalg.norm(q - p, axis=1)))
+
+
+def test_coverage_labels_cover_every_node_once_in_writing_order():
+    g = build_graph(_cross())
+    s0 = np.column_stack([np.linspace(48, 208, 60), np.full(60, 128.0)])
+    s1 = np.column_stack([np.full(60, 128.0), np.linspace(48, 208, 60)])
+    w0 = np.linspace(10.0, 20.0, 60)
+    lab = coverage_labels(g, [s0, s1], [w0, np.full(60, 12.0)])
+    # every skeleton node exactly once (the mask never hides a target; decoding ends when covered)
+    assert sorted(lab.nodes.tolist()) == list(range(g.n_skel))
+    assert lab.penup.tolist().count(1.0) == 2 and lab.penup[-1] == 1.0
+    assert np.all(np.diff(lab.stroke) >= 0) and set(lab.stroke.tolist()) == {0, 1}
+    # each node belongs to the stroke whose median passes closest (dense-sampling reference)
+    for n, k in zip(lab.nodes, lab.stroke):
+        d = [_point_to_polyline(g.pos[n], s) for s in (s0, s1)]
+        assert d[k] <= min(d) + 1e-6
+    # in writing order along each stroke, including the skeleton past the medians' ends (u < 48:
+    # before the start; v > 208: after the end)
+    u0 = g.pos[lab.nodes[lab.stroke == 0], 0]
+    v1 = g.pos[lab.nodes[lab.stroke == 1], 1]
+    assert np.all(np.diff(u0) > 0) and np.all(np.diff(v1) > 0)
+    assert u0[0] < 48 and v1[-1] >= 208 - 1e-9
+    # widths interpolated along the median (10 -> 20 px over u 48 -> 208), clamped at its ends
+    inner = (u0 >= 48) & (u0 <= 208)
+    expect = 10.0 + 10.0 * (u0[inner] - 48) / 160
+    np.testing.assert_allclose(lab.widths[lab.stroke == 0][inner], expect, atol=0.2)
+    assert np.allclose(lab.widths[lab.stroke == 1], 12.0)
+    with pytest.raises(ValueError, match="width arrays"):
+        coverage_labels(g, [s0, s1], [w0])
+    with pytest.raises(ValueError, match="no strokes"):
+        coverage_labels(g, [], [])
+
+
 def test_order_scores_true_and_reversed():
     im = _cross()
     g = build_graph(im)
@@ -183,11 +225,17 @@ def _net(**kw) -> GHTRNet:
     return GHTRNet(ModelConfig(d=16, layers=2, **kw)).eval()
 
 
-def test_numpy_decoder_matches_torch_forward():
-    net = _net(max_steps=40)
+@pytest.mark.parametrize("never_stop", [False, True])
+def test_numpy_decoder_matches_torch_forward(never_stop):
+    net = _net(max_steps=400)
+    if never_stop:  # the whole masked walk over every node, so late steps (mask, free neighbours) are compared too
+        with torch.no_grad():
+            net.stop_bias.bias.fill_(-1e6)
     g = build_graph(_cross())
     nodes, widths, pens, capped = decode_greedy(net, g)
-    assert 1 <= len(nodes) <= 40
+    assert 1 <= len(nodes) <= g.n_skel
+    if never_stop:
+        assert len(nodes) == g.n_skel and not capped
     gb = collate([g])
     with torch.no_grad():
         out = net(gb, torch.from_numpy(nodes)[None], torch.tensor(widths, dtype=torch.float32)[None],
@@ -201,18 +249,75 @@ def test_numpy_decoder_matches_torch_forward():
         assert lg[len(nodes)].argmax() == lg.shape[1] - 1  # stop chosen after the last node
 
 
-def test_decoding_step_cap():
-    g = build_graph(_ring())
-    net = _net(max_steps=5)
+def _never_stop(**kw) -> GHTRNet:
+    net = _net(**kw)
     with torch.no_grad():
         net.stop_bias.bias.fill_(-1e6)  # never stops on its own
-    nodes, _, _, capped = decode_greedy(net, g)
+    return net
+
+
+def test_decoding_step_cap():
+    g = build_graph(_ring())
+    nodes, _, _, capped = decode_greedy(_never_stop(max_steps=5), g)
     assert capped and len(nodes) == 5
-    net2 = _net(max_steps=100000, steps_per_node=1.0)
-    with torch.no_grad():
-        net2.stop_bias.bias.fill_(-1e6)
-    nodes, _, _, capped = decode_greedy(net2, g)
-    assert capped and len(nodes) == g.n_skel + 8
+    nodes, _, _, capped = decode_greedy(_never_stop(max_steps=100000, steps_per_node=0.5), g)
+    assert capped and len(nodes) == int(0.5 * g.n_skel + 8) < g.n_skel
+
+
+@pytest.mark.parametrize("image", [_cross, _ring, _L])
+def test_decoder_masks_visited_nodes_and_stops_when_covered(image):
+    g = build_graph(image())
+    for seed in range(3):
+        torch.manual_seed(seed)
+        net = GHTRNet(ModelConfig(d=16, layers=2, max_steps=100000, steps_per_node=100.0)).eval()
+        with torch.no_grad():
+            net.stop_bias.bias.fill_(-1e6)
+        nodes, _, _, capped = decode_greedy(net, g)
+        # no node twice, every node once, and the end is coverage (not the generous cap)
+        assert sorted(nodes.tolist()) == list(range(g.n_skel)) and not capped
+
+
+def test_skeleton_adjacency_matches_the_branches():
+    g = build_graph(_cross())
+    A = skeleton_adjacency(g)
+    assert np.array_equal(A, A.T) and np.all(np.diag(A) == 0)
+    # a tree with 4 arms: n - 1 edges, the junction of degree 4, ends of degree 1
+    assert A.sum() / 2 == g.n_skel - 1
+    deg = A.sum(1)
+    assert sorted(deg[g.kind[: g.n_skel] == J].tolist()) == [4.0]
+    assert sorted(deg[g.kind[: g.n_skel] == E].tolist()) == [1.0] * 4
+    for i in range(g.n_skel):
+        assert set(np.nonzero(A[i])[0].tolist()) == set(g.skeleton_neighbours(i).tolist())
+
+
+def test_coverage_loss_by_hand_and_repeats_refused():
+    g = build_graph(_L())
+    order = np.argsort(g.pos[: g.n_skel, 1] * 1000 + g.pos[: g.n_skel, 0])
+    T = len(order)
+    pen = np.zeros(T)
+    pen[-1] = 1.0
+    lab = VisitLabels(order, np.full(T, 15.0), pen, np.zeros(T, np.int64))
+    fs = FontSample("L", (_L() * 255).astype(np.uint8), g, lab, 1, lab)
+    net = _net()
+    batch = VisitData([fs]).batch(np.arange(1), 0)
+    out = net(GraphBatch(**batch["graph"]), batch["tgt"], batch["width"], batch["penup"])
+    # unvisited mass before step t, by hand from the node widths: 1 - sum of the first t widths / total
+    w = g.width[: g.n_skel]
+    expect = 1.0 - np.concatenate([[0.0], np.cumsum(w[order])]) / w.sum()
+    np.testing.assert_allclose(out["unvisited"][0].detach().numpy(), expect, atol=1e-5)
+    assert abs(float(out["unvisited"][0, -1])) < 1e-6
+    lg = out["logits"][0].detach().numpy()
+    # the mask: a node visited before step t has logit -inf at t; after the last step only stop is left
+    for t in (1, T // 2, T):
+        assert np.all(np.isneginf(lg[t, order[:t]]))
+    assert np.all(np.isneginf(lg[T, :-1])) and np.isfinite(lg[T, -1])
+    p = np.exp(lg[:T] - lg[:T].max(1, keepdims=True))
+    p_stop = p[:, -1] / p.sum(1)
+    parts = make_loss(1.0, 1.0, lambda_coverage=1.0)(net, batch)
+    assert float(parts["coverage"].detach()) == pytest.approx(float(np.mean(p_stop * expect[:T])), rel=1e-4)
+    rep = VisitLabels(np.concatenate([order, order[:1]]), np.full(T + 1, 15.0), np.zeros(T + 1), np.zeros(T + 1, np.int64))
+    with pytest.raises(ValueError, match="repeat a node"):
+        VisitData([FontSample("L", fs.image, g, rep, 1, rep)]).batch(np.arange(1), 0)
 
 
 def test_sequence_to_centerline_splits_and_collapses():
@@ -221,9 +326,55 @@ def test_sequence_to_centerline_splits_and_collapses():
     seq = np.concatenate([order[:5], order[4:5], order[-3:]])  # repeat, then a jump of > 24 px
     pens = np.zeros(len(seq), bool)
     pens[2] = True
-    cl = sequence_to_centerline(g, seq, np.full(len(seq), 10.0), pens, DEFAULT_CANVAS)
+    cl = sequence_to_centerline(g, seq, np.full(len(seq), 10.0), pens, DEFAULT_CANVAS, route=False)
     assert [len(s) for s in cl.strokes] == [3, 2, 3]
     assert np.allclose(cl.widths[0], 10.0 * DEFAULT_CANVAS.mm_per_px)
+    # routed (version 2): the same three strokes (no skeleton path of <= 24 px to the far end),
+    # now drawn through the skeleton pixels between the nodes
+    cl = sequence_to_centerline(g, seq, np.full(len(seq), 10.0), pens, DEFAULT_CANVAS, route=True)
+    assert len(cl) == 3
+    skel = skeletonize(_bar() >= 0.5)
+    for st in cl.strokes:
+        px = DEFAULT_CANVAS.mm_to_px(st)
+        assert np.all(np.diff(px[:, 0]) > 0)  # left to right, no back-and-forth
+        r, c = np.round(px[:, 1] - 0.5).astype(int), np.round(px[:, 0] - 0.5).astype(int)
+        assert skel[r, c][1:-1].all()  # the inserted points are skeleton pixels
+
+
+def test_hop_points_follow_the_skeleton():
+    g = build_graph(_L())
+    skel = skeletonize(_L() >= 0.5)
+    A = skeleton_adjacency(g)
+    seen = set()
+    for a, b in zip(*np.nonzero(np.triu(A))):
+        q = g.hop_points(int(a), int(b))
+        assert np.array_equal(q, g.hop_points(int(b), int(a))[::-1])
+        chain = np.vstack([g.pos[a], q, g.pos[b]])
+        assert np.all(np.linalg.norm(np.diff(chain, axis=0), axis=1) <= np.sqrt(2) + 1e-9)  # 8-connected steps
+        r, c = np.round(q[:, 1] - 0.5).astype(int), np.round(q[:, 0] - 0.5).astype(int)
+        assert skel[r, c].all()
+        seen |= set(zip(r.tolist(), c.tolist()))
+    # the edges' pixels plus the nodes' own pixels are the whole (unpruned, junction-free) skeleton
+    nodes = {(int(round(v - 0.5)), int(round(u - 0.5))) for u, v in g.pos[: g.n_skel]}
+    assert seen | nodes == set(zip(*[x.tolist() for x in np.nonzero(skel)]))
+    assert g.hop_points(0, 0).shape == (0, 2)
+
+
+def test_routing_goes_through_a_drawn_junction_and_lifts_across_paper():
+    g = build_graph(_cross())
+    j = int(np.nonzero(g.kind[: g.n_skel] == J)[0][0])
+    nb = g.skeleton_neighbours(j)
+    left = int(nb[np.argmin(g.pos[nb, 0])])
+    right = int(nb[np.argmax(g.pos[nb, 0])])
+    cl = sequence_to_centerline(g, np.array([left, right]), np.array([10.0, 10.0]), np.array([False, True]), DEFAULT_CANVAS,
+                                route=True)
+    assert len(cl) == 1  # the pen stays down through the junction
+    px = DEFAULT_CANVAS.mm_to_px(cl.strokes[0])
+    assert np.min(np.linalg.norm(px - g.pos[j], axis=1)) < 1.0
+    # two ends of different arms 100+ px apart along the skeleton: the pen lifts
+    ends = np.nonzero(g.kind[: g.n_skel] == E)[0]
+    cl = sequence_to_centerline(g, ends[:2], np.array([10.0, 10.0]), np.array([False, True]), DEFAULT_CANVAS, route=True)
+    assert len(cl) == 2
 
 
 def test_training_loss_falls_on_synthetic_labels():
@@ -235,7 +386,7 @@ def test_training_loss_falls_on_synthetic_labels():
         skel = np.nonzero(g.kind[: g.n_skel] != J)[0]
         o = skel[np.lexsort((g.pos[skel, 0], g.pos[skel, 1]))]
         lab = visit_labels(g, [g.pos[o]], [np.full(len(o), 15.0)])
-        samples.append(FontSample("x", (im * 255).astype(np.uint8), g, lab, 1))
+        samples.append(FontSample("x", (im * 255).astype(np.uint8), g, lab, 1, coverage_labels(g, [g.pos[o]], [np.full(len(o), 15.0)])))
     torch.manual_seed(0)
     net = GHTRNet(ModelConfig(d=16, layers=1))
     loss = make_loss(1.0, 1.0)
@@ -283,7 +434,7 @@ def test_method_registered_and_predicts():
         cl = m.predict(im, DEFAULT_CANVAS, sample_id="synthetic-shape")
         assert isinstance(cl, Centerline) and len(cl) >= 1
         check_prediction(cl, m.output)
-        assert m.last_info["steps"] <= min(1024, 3 * m.last_info["skeleton_nodes"] + 8)
+        assert m.last_info["steps"] <= m.last_info["skeleton_nodes"]  # visited nodes are masked
     dot = np.zeros((H, W), np.float32)
     dot[100:104, 100:104] = 1.0
     cl = m.predict(dot, DEFAULT_CANVAS, sample_id="dot")

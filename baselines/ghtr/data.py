@@ -3,8 +3,9 @@
 A sample is one character of the stroke data (hanzi-writer-data, via
 :mod:`callibench.data.fontdata`): its strokes' union rendered on the 256 px cell, passed
 through the appearance treatment without its affine jitter (so the medians stay on the ink),
-its :func:`.graph.build_graph` graph, and the :func:`.labels.visit_labels` of its medians in
-writing order. Characters come from the stroke data minus every script test set (refused if no
+its :func:`.graph.build_graph` graph, the :func:`.labels.visit_labels` of its medians in
+writing order (the order metrics' truth) and their :func:`.labels.coverage_labels` (the
+decoder's training targets: every skeleton node once). Characters come from the stroke data minus every script test set (refused if no
 test set is built: the test characters would be unknown), drawn by a seeded permutation into
 disjoint train and held-out pools.
 """
@@ -23,20 +24,24 @@ from callibench.atomic import atomic_write_bytes
 from callibench.canvas import DEFAULT_CANVAS, Canvas
 
 from .graph import CharGraph, GraphConfig, GraphError, build_graph
-from .labels import VisitLabels, visit_labels
+from .labels import VisitLabels, coverage_labels, visit_labels
 
-__all__ = ["FontSample", "character_pools", "font_sample", "build_samples"]
+__all__ = ["FontSample", "character_pools", "font_sample", "build_samples", "SAMPLE_VERSION"]
+
+SAMPLE_VERSION = 2  # 2: samples carry coverage targets
 
 
 @dataclass
 class FontSample:
-    """One character: ``image`` uint8 (H, W) treated ink (x 255), its graph and labels."""
+    """One character: ``image`` uint8 (H, W) treated ink (x 255), its graph, its medians' visit
+    labels (metrics) and coverage targets (training; None only for hand-made test samples)."""
 
     char: str
     image: np.ndarray
     graph: CharGraph
     labels: VisitLabels
     n_strokes: int
+    targets: VisitLabels | None = None
 
 
 def character_pools(n_train: int, n_held: int, seed: int = 0) -> tuple[list[str], list[str]]:
@@ -68,7 +73,7 @@ def font_sample(char: str, seed: int, gcfg: GraphConfig, canvas: Canvas = DEFAUL
     strokes = [canvas.mm_to_px(s) for s in fc.centerline.strokes]
     widths = [np.asarray(w) / canvas.mm_per_px for w in fc.centerline.widths]
     lab = visit_labels(g, strokes, widths)
-    return FontSample(char, np.round(img * 255).astype(np.uint8), g, lab, len(strokes))
+    return FontSample(char, np.round(img * 255).astype(np.uint8), g, lab, len(strokes), coverage_labels(g, strokes, widths))
 
 
 def build_samples(chars: list[str], *, seed: int, gcfg: GraphConfig, cache: Path | None = None,
@@ -76,7 +81,7 @@ def build_samples(chars: list[str], *, seed: int, gcfg: GraphConfig, cache: Path
     """Samples of ``chars`` (cached as a pickle at ``cache`` keyed by the chars, seed and graph config)."""
     from dataclasses import asdict
 
-    key = hashlib.sha256(repr((chars, seed, asdict(gcfg))).encode()).hexdigest()[:16]
+    key = hashlib.sha256(repr((chars, seed, asdict(gcfg), SAMPLE_VERSION)).encode()).hexdigest()[:16]
     if cache is not None and cache.is_file():
         blob = pickle.loads(cache.read_bytes())
         if blob.get("key") == key:

@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                  "n_strokes_pred": len(cl), "n_strokes_true": s.n_strokes, "seconds": dt, **order_scores(s, cl, canvas)}
             if name == "ghtr":
                 r["capped"] = bool(method.last_info.get("capped"))
+                r["covered"] = float(method.last_info.get("covered", float("nan")))
             rows[name].append(r)
     keys = ["iou", "cldice", "kendall_tau", "pair_order", "penup_f1"]
     report: dict = {"n_chars": len(samples), "skipped": dict(skipped), "seconds": round(time.time() - t0, 1),
@@ -132,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         report["per_method"][name]["strokes_pred_per_true"] = float(np.mean([r["n_strokes_pred"] / r["n_strokes_true"] for r in rs]))
         report["per_method"][name]["seconds_per_char"] = float(np.mean([r["seconds"] for r in rs]))
     report["per_method"]["ghtr"]["capped"] = int(sum(r["capped"] for r in rows["ghtr"]))
+    report["per_method"]["ghtr"]["skeleton_nodes_covered"] = mean_ci(np.array([r["covered"] for r in rows["ghtr"]]))
+    report["per_method"]["ghtr"]["all_covered"] = int(sum(r["covered"] >= 1.0 for r in rows["ghtr"]))
     for k in keys:
         report["paired_ghtr_minus_skeleton"][k] = paired_bootstrap(np.array([r[k] for r in rows["skeleton"]]),
                                                                    np.array([r[k] for r in rows["ghtr"]]))

@@ -27,7 +27,7 @@ double until the graph has at most ``max_nodes`` nodes, so hundreds of specks ca
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -37,7 +37,7 @@ from skimage.morphology import skeletonize
 
 from ..skeleton.method import trace_skeleton
 
-__all__ = ["GraphError", "GraphConfig", "CharGraph", "build_graph", "FEATURES", "KINDS", "EDGE_TYPES"]
+__all__ = ["GraphError", "GraphConfig", "CharGraph", "build_graph", "skeleton_adjacency", "FEATURES", "KINDS", "EDGE_TYPES"]
 
 KINDS = ("junction", "end", "sample", "branch", "contour")
 EDGE_TYPES = ("skeleton", "skel_contour", "contour", "scale", "branch")
@@ -81,6 +81,9 @@ class CharGraph:
         n_skel: the first ``n_skel`` nodes are the scale-0 skeleton nodes (the decoder's choices).
         shape: (H, W) of the image.
         steps: (step_px, contour_step_px) actually used (after the size cap).
+        edge_paths: {(a, b) with a < b: (K, 2) px} the skeleton pixels (u, v) between the two
+            skeleton nodes of an edge along their branch, from a to b (both ends included);
+            see :meth:`hop_points`.
     """
 
     pos: np.ndarray
@@ -93,6 +96,20 @@ class CharGraph:
     n_skel: int
     shape: tuple[int, int]
     steps: tuple[float, float]
+    edge_paths: dict = field(default_factory=dict)
+
+    def hop_points(self, a: int, b: int) -> np.ndarray:
+        """(K, 2) px: the skeleton pixels strictly between skeleton nodes ``a`` and ``b`` along
+        their edge, in the order a -> b (empty when they share no recorded edge path)."""
+        paths = getattr(self, "edge_paths", None) or {}
+        if a < b:
+            q = paths.get((a, b))
+        else:
+            q = paths.get((b, a))
+            q = None if q is None else q[::-1]
+        if q is None or len(q) <= 2:
+            return np.zeros((0, 2))
+        return q[1:-1]
 
     @property
     def n_nodes(self) -> int:
@@ -102,6 +119,27 @@ class CharGraph:
         """Scale-0 skeleton neighbours of node ``i``."""
         m = (self.edge_index[0] == i) & (self.edge_type == 0)
         return np.unique(self.edge_index[1, m])
+
+
+def skeleton_adjacency(g: CharGraph) -> np.ndarray:
+    """(n_skel, n_skel) float32 0/1: skeleton edges (type 0) between scale-0 nodes, symmetric."""
+    n = g.n_skel
+    A = np.zeros((n, n), np.float32)
+    m = (g.edge_type == 0) & (g.edge_index[0] < n) & (g.edge_index[1] < n)
+    A[g.edge_index[0, m], g.edge_index[1, m]] = 1.0
+    A[g.edge_index[1, m], g.edge_index[0, m]] = 1.0
+    np.fill_diagonal(A, 0.0)
+    return A
+
+
+def _add_path(paths: dict, u: int, v: int, rc: np.ndarray) -> None:
+    """Record the (row, col) pixel path from node u to node v as (u, v) px, keyed (min, max)."""
+    if u == v or len(rc) == 0:
+        return
+    uv = np.asarray(rc, float)[:, ::-1] + 0.5
+    key = (min(u, v), max(u, v))
+    if key not in paths:
+        paths[key] = uv if u < v else uv[::-1]
 
 
 def _keep_components(ink: np.ndarray, cfg: GraphConfig) -> np.ndarray:
@@ -265,6 +303,7 @@ def _build(ink: np.ndarray, dt: np.ndarray, cfg: GraphConfig, step: float, cstep
         return node_of_key[k]
 
     branch_members: list[list[int]] = []
+    paths: dict[tuple[int, int], np.ndarray] = {}
     for p, a, b in branches:
         if len(p) == 1:  # an isolated skeleton pixel: a dot
             branch_members.append([key_node(a)])
@@ -293,10 +332,12 @@ def _build(ink: np.ndarray, dt: np.ndarray, cfg: GraphConfig, step: float, cstep
             d = nx - pr
             if np.linalg.norm(d) > 0 and kind[m] != 0:
                 tang[m] = float(np.arctan2(d[1], d[0]))
-        for u, v in zip(members[:-1], members[1:]):
+        for k_i, (u, v) in enumerate(zip(members[:-1], members[1:])):
             edges.append((u, v, 0))
+            _add_path(paths, u, v, rc[idx[k_i] : idx[k_i + 1] + 1])
         if closed and len(members) >= 3:
             edges.append((members[-1], members[0], 0))
+            _add_path(paths, members[-1], members[0], np.concatenate([rc[idx[-1] :], rc[: idx[0] + 1]]))
         branch_members.append(members)
 
     n_skel = len(pos)
@@ -384,7 +425,7 @@ def _build(ink: np.ndarray, dt: np.ndarray, cfg: GraphConfig, step: float, cstep
     x[:, 7] = np.cos(2 * ang)
     x[:, 8] = np.sin(2 * ang)
     x[np.arange(N), 9 + kind_a] = 1.0
-    return CharGraph(pos_a, kind_a, x, width, degree, edge_index, edge_type, n_skel, (H, W), (step, cstep))
+    return CharGraph(pos_a, kind_a, x, width, degree, edge_index, edge_type, n_skel, (H, W), (step, cstep), paths)
 
 
 def build_graph(image: np.ndarray, config: GraphConfig = GraphConfig()) -> CharGraph:

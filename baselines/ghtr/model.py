@@ -16,10 +16,18 @@ at one of the graph's skeleton nodes or at *stop*:
     logit_j = q(s_t) . k(h_j) / sqrt(d) + a(s_t) . phi_j(t)
 
 where phi_j(t) are cheap geometric facts about candidate j at step t: closeness to the node
-visited last (exp(-d / 8 px), exp(-d / 32 px), d / 256 px), whether and how often j was
-visited already, its position, and whether it is an end or a junction; a(s_t) is a linear
-read-out of the state. Width (px, softplus) and pen-up (logit: the pen lifts after this node)
-are read from (s_t, h_chosen). Training is teacher forced; inference is greedy with a step cap.
+visited last (exp(-d / 8 px), exp(-d / 32 px), d / 256 px), whether j is its skeleton
+neighbour, how many of j's skeleton neighbours are still unvisited (min(n, 3) / 3: 0 or 1 marks
+the end of an undrawn run, where a stroke can start), its position, and whether it is an end or
+a junction; a(s_t) is a linear read-out of the state.
+
+**Visited nodes are masked** (logit -inf): every skeleton node is drawn at most once, and the
+decoding ends when every skeleton node is covered (only *stop* is left), when *stop* wins, or at
+the step cap. The training targets (:func:`.labels.coverage_labels`) visit every skeleton node
+exactly once in writing order, so the mask never hides a target and no revisit rule is needed;
+a jump to an unvisited node far away is how a new stroke starts (with the pen-up flag, or the
+method's jump rule). Width (px, softplus) and pen-up (logit: the pen lifts after this node) are
+read from (s_t, h_chosen). Training is teacher forced; inference is greedy with a step cap.
 """
 
 from __future__ import annotations
@@ -32,9 +40,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .graph import EDGE_TYPES, FEATURES, KINDS, CharGraph
+from .graph import EDGE_TYPES, FEATURES, KINDS, CharGraph, skeleton_adjacency
 
-__all__ = ["ModelConfig", "GHTRNet", "GraphBatch", "collate", "decode_greedy", "N_PHI"]
+__all__ = ["ModelConfig", "GHTRNet", "GraphBatch", "collate", "skeleton_adjacency", "decode_greedy", "N_PHI"]
 
 N_PHI = 9
 _END, _JUNCTION = KINDS.index("end"), KINDS.index("junction")
@@ -65,7 +73,9 @@ class GraphBatch:
 
     x (M, F), pos (M, 2) px, edge_index (2, E) into the M nodes, edge_type (E,), graph (M,)
     graph id; cand (B, C) node ids of each graph's skeleton nodes padded with 0, cand_mask
-    (B, C) bool; cand_pos (B, C, 2) px; cand_kind (B, C).
+    (B, C) bool; cand_pos (B, C, 2) px; cand_kind (B, C); cand_adj (B, C, C) float 0/1 skeleton
+    adjacency among the candidates; cand_width (B, C) local full width px (0 on padding), the
+    skeleton mass a node stands for in the coverage loss.
     """
 
     x: torch.Tensor
@@ -77,10 +87,12 @@ class GraphBatch:
     cand_mask: torch.Tensor
     cand_pos: torch.Tensor
     cand_kind: torch.Tensor
+    cand_adj: torch.Tensor
+    cand_width: torch.Tensor
     extra: dict = field(default_factory=dict)
 
     def to(self, device) -> "GraphBatch":
-        kw = {k: getattr(self, k).to(device) for k in ("x", "pos", "edge_index", "edge_type", "graph", "cand", "cand_mask", "cand_pos", "cand_kind")}
+        kw = {k: getattr(self, k).to(device) for k in ("x", "pos", "edge_index", "edge_type", "graph", "cand", "cand_mask", "cand_pos", "cand_kind", "cand_adj", "cand_width")}
         return GraphBatch(**kw, extra={k: v.to(device) for k, v in self.extra.items()})
 
 
@@ -94,7 +106,11 @@ def collate(graphs: list[CharGraph]) -> GraphBatch:
     mask = np.zeros((B, C), bool)
     cpos = np.zeros((B, C, 2), np.float32)
     ckind = np.zeros((B, C), np.int64)
+    cadj = np.zeros((B, C, C), np.float32)
+    cw = np.zeros((B, C), np.float32)
     for b, g in enumerate(graphs):
+        cadj[b, : g.n_skel, : g.n_skel] = skeleton_adjacency(g)
+        cw[b, : g.n_skel] = g.width[: g.n_skel]
         xs.append(g.x)
         ps.append(g.pos)
         eis.append(g.edge_index + off)
@@ -108,7 +124,7 @@ def collate(graphs: list[CharGraph]) -> GraphBatch:
     t = torch.from_numpy
     return GraphBatch(t(np.concatenate(xs).astype(np.float32)), t(np.concatenate(ps).astype(np.float32)),
                       t(np.concatenate(eis, axis=1)), t(np.concatenate(ets)), t(np.concatenate(gid)),
-                      t(cand), t(mask), t(cpos), t(ckind))
+                      t(cand), t(mask), t(cpos), t(ckind), t(cadj), t(cw))
 
 
 def _mlp(i: int, h: int, o: int) -> nn.Sequential:
@@ -176,27 +192,31 @@ class GHTRNet(nn.Module):
         return h, hc, s0[None]
 
     # -- decoder pieces ----------------------------------------------------------------------
-    def phi(self, gb: GraphBatch, prev_pos: torch.Tensor, has_prev: torch.Tensor, visits: torch.Tensor) -> torch.Tensor:
-        """phi (B, T, C, N_PHI) from previous positions (B, T, 2) px, has_prev (B, T), visits (B, T, C)."""
+    def phi(self, gb: GraphBatch, prev_pos: torch.Tensor, has_prev: torch.Tensor, prev_adj: torch.Tensor,
+            visited: torch.Tensor) -> torch.Tensor:
+        """phi (B, T, C, N_PHI) from previous positions (B, T, 2) px, has_prev (B, T), the previous
+        node's adjacency row prev_adj (B, T, C) and the visited flags before each step (B, T, C)."""
         cp = gb.cand_pos[:, None]  # (B, 1, C, 2)
         dist = torch.linalg.norm(cp - prev_pos[:, :, None], dim=-1)  # (B, T, C)
         hp = has_prev[..., None].to(dist.dtype)
         kind = gb.cand_kind[:, None].expand_as(dist)
+        free = torch.einsum("btc,bcj->btj", 1.0 - visited, gb.cand_adj)  # unvisited neighbours (A symmetric)
         W = 256.0
         return torch.stack([
             hp * torch.exp(-dist / 8.0), hp * torch.exp(-dist / 32.0), hp * dist / W,
-            (visits > 0).to(dist.dtype), visits.clamp(max=3).to(dist.dtype) / 3.0,
+            hp * prev_adj, free.clamp(max=3.0) / 3.0,
             cp[..., 0].expand_as(dist) / W, cp[..., 1].expand_as(dist) / W,
             (kind == _END).to(dist.dtype), (kind == _JUNCTION).to(dist.dtype),
         ], dim=-1)
 
     def logits(self, s: torch.Tensor, hc: torch.Tensor, phi: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Pointer logits (B, T, C + 1) (last = stop) from states s (B, T, d)."""
+        """Pointer logits (B, T, C + 1) (last = stop) from states s (B, T, d); ``mask`` (B, T, C)
+        True where a candidate may be chosen (a real, unvisited skeleton node)."""
         d = s.shape[-1]
         q = self.q(s)
         node = torch.einsum("btd,bcd->btc", q, self.k(hc)) / math.sqrt(d)
         node = node + (phi * self.phi_coef(s)[:, :, None]).sum(-1)
-        node = node.masked_fill(~mask[:, None], float("-inf"))
+        node = node.masked_fill(~mask, float("-inf"))
         stop = (q * self.stop_key).sum(-1, keepdim=True) / math.sqrt(d) + self.stop_bias(s)
         return torch.cat([node, stop], dim=-1)
 
@@ -208,8 +228,10 @@ class GHTRNet(nn.Module):
     # -- teacher forcing ---------------------------------------------------------------------
     def forward(self, gb: GraphBatch, tgt: torch.Tensor, tgt_width: torch.Tensor, tgt_penup: torch.Tensor) -> dict[str, torch.Tensor]:
         """Teacher-forced outputs for targets ``tgt`` (B, T) candidate indices (-1 = padding)
-        with widths (B, T) px and pen-up flags (B, T). Returns logits (B, T+1, C+1) (the last
-        row's target is stop), width (B, T), penup logits (B, T)."""
+        with widths (B, T) px and pen-up flags (B, T); a target may not repeat a node of its
+        own prefix (it would be masked). Returns logits (B, T+1, C+1) (the last row's target is
+        stop), width (B, T), penup logits (B, T), and unvisited (B, T+1): the fraction of the
+        skeleton mass (:attr:`GraphBatch.cand_width`) not yet visited before each step."""
         _, hc, s0 = self.encode(gb)
         B, T = tgt.shape
         C = hc.shape[1]
@@ -223,10 +245,15 @@ class GHTRNet(nn.Module):
         prev_pos = torch.cat([torch.zeros(B, 1, 2, device=prev_pos.device), prev_pos], dim=1)
         has_prev = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=tgt.device), valid], dim=1)
         oh = F.one_hot(t_idx, C).to(hc.dtype) * valid[..., None]
-        visits = torch.cat([torch.zeros(B, 1, C, device=oh.device), oh.cumsum(1)], dim=1)  # before step t
-        lg = self.logits(s, hc, self.phi(gb, prev_pos, has_prev, visits), gb.cand_mask)
+        visited = torch.cat([torch.zeros(B, 1, C, device=oh.device), oh.cumsum(1)], dim=1).clamp(max=1.0)  # before step t
+        prev_adj = torch.gather(gb.cand_adj, 1, t_idx[..., None].expand(B, T, C))
+        prev_adj = torch.cat([torch.zeros(B, 1, C, device=oh.device), prev_adj], dim=1)
+        mask = gb.cand_mask[:, None] & (visited < 0.5)
+        lg = self.logits(s, hc, self.phi(gb, prev_pos, has_prev, prev_adj, visited), mask)
         w, pu = self.heads(s[:, :T], hsel)
-        return {"logits": lg, "width": w, "penup": pu}
+        mass = gb.cand_width.to(hc.dtype)
+        unvisited = 1.0 - (visited * mass[:, None]).sum(-1) / mass.sum(-1, keepdim=True).clamp(min=1e-6)
+        return {"logits": lg, "width": w, "penup": pu, "unvisited": unvisited}
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
@@ -250,8 +277,9 @@ def _mlp_np(m: nn.Sequential):
 @torch.no_grad()
 def decode_greedy(net: GHTRNet, graph: CharGraph, device: str = "cpu") -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Greedy decoding of one graph: (nodes (T,), widths px (T,), pen-up flags (T,) bool,
-    capped) where ``capped`` is True when the step cap, not the stop choice, ended it. The cap
-    is min(cfg.max_steps, steps_per_node x n_skel + 8).
+    capped) where ``capped`` is True when the step cap ended it (not the stop choice, and not
+    every skeleton node covered). Visited nodes are masked, so no node repeats and T <= n_skel;
+    the cap is min(cfg.max_steps, steps_per_node x n_skel + 8).
 
     The encoder runs in torch once; the steps run in numpy (float64) on the same weights, the
     same equations as :meth:`GHTRNet.forward` (a few dozen small matrix-vector products a step,
@@ -274,10 +302,14 @@ def decode_greedy(net: GHTRNet, graph: CharGraph, device: str = "cpu") -> tuple[
     static = np.column_stack([cpos / 256.0, graph.kind[:C] == _END, graph.kind[:C] == _JUNCTION]).astype(np.float64)
     h = _np(s0[0, 0])
     x = _np(net.start)
-    prev, visits = None, np.zeros(C)
+    A = skeleton_adjacency(graph).astype(np.float64)
+    free = A.sum(1)  # unvisited skeleton neighbours of each node
+    prev, visited = None, np.zeros(C, bool)
     cap = int(min(cfg.max_steps, cfg.steps_per_node * graph.n_skel + 8))
     nodes, widths, pens = [], [], []
     for t in range(cap):
+        if visited.all():  # every skeleton node covered: only stop is left
+            return np.asarray(nodes, np.int64), np.asarray(widths), np.asarray(pens, bool), False
         gi, gh = Wih @ x + bih, Whh @ h + bhh
         r = _sigmoid(gi[:d] + gh[:d])
         z = _sigmoid(gi[d : 2 * d] + gh[d : 2 * d])
@@ -285,12 +317,13 @@ def decode_greedy(net: GHTRNet, graph: CharGraph, device: str = "cpu") -> tuple[
         h = (1.0 - z) * n + z * h
         q = Wq @ h + bq
         if prev is None:
-            near = np.zeros((C, 3))
+            near = np.zeros((C, 4))
         else:
             dist = np.linalg.norm(cpos - cpos[prev], axis=1)
-            near = np.column_stack([np.exp(-dist / 8.0), np.exp(-dist / 32.0), dist / 256.0])
-        phi = np.column_stack([near, visits > 0, np.minimum(visits, 3) / 3.0, static])
+            near = np.column_stack([np.exp(-dist / 8.0), np.exp(-dist / 32.0), dist / 256.0, A[prev]])
+        phi = np.column_stack([near, np.minimum(free, 3.0) / 3.0, static])
         lg = K @ q / math.sqrt(d) + phi @ (Wa @ h + ba)
+        lg[visited] = -np.inf
         stop = float(q @ stop_key) / math.sqrt(d) + float(Wsb @ h) + bsb
         j = int(np.argmax(lg))
         if t > 0 and stop > lg[j]:
@@ -303,5 +336,6 @@ def decode_greedy(net: GHTRNet, graph: CharGraph, device: str = "cpu") -> tuple[
         pens.append(pv)
         x = np.concatenate([hc[j], [float(pv), wv / cfg.width_scale_px]])
         prev = j
-        visits[j] += 1
+        visited[j] = True
+        free -= A[j]
     return np.asarray(nodes, np.int64), np.asarray(widths), np.asarray(pens, bool), True

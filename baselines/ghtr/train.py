@@ -6,8 +6,12 @@ Data (:mod:`.data`): ``n_train_chars`` non-test characters of the stroke data, e
 treated, its graph built and its medians mapped onto the graph in writing order; never a test
 character (the pool is the stroke data minus every script test set) and never one of the
 ``n_held_chars`` held-out characters used by :mod:`.evaluate`. Loss per batch: cross-entropy of
-the pointer over each graph's skeleton nodes + stop, L1 of the width (in units of 32 px, the
-width feature's unit) weighted by ``lambda_width``, and pen-up BCE weighted by ``lambda_penup``.
+the pointer over each graph's unvisited skeleton nodes + stop (targets: :func:`.labels.coverage_labels`,
+every skeleton node once in writing order), L1 of the width (in units of 32 px, the width
+feature's unit) weighted by ``lambda_width``, pen-up BCE weighted by ``lambda_penup``, and a
+coverage term weighted by ``lambda_coverage``: the probability of choosing *stop* at a step times
+the fraction of the skeleton mass (node widths) still unvisited then, averaged over the steps —
+stopping early costs in proportion to the ink it would leave undrawn.
 Training is :func:`callibench.training.fit` (seeded, resumable from ``RUN_DIR/<config>``,
 progress, torchrun DDP). The final weights go to ``--out`` (default
 ``baselines/ghtr/weights/<config>.safetensors``) with the model and graph configs, the
@@ -32,7 +36,7 @@ from .data import FontSample, build_samples, character_pools
 from .graph import GraphConfig
 from .model import GHTRNet, GraphBatch, ModelConfig, collate
 
-GRAPH_FIELDS = ("x", "pos", "edge_index", "edge_type", "graph", "cand", "cand_mask", "cand_pos", "cand_kind")
+GRAPH_FIELDS = ("x", "pos", "edge_index", "edge_type", "graph", "cand", "cand_mask", "cand_pos", "cand_kind", "cand_adj", "cand_width")
 from .weights import save_weights
 
 __all__ = ["load_settings", "VisitData", "make_loss", "main"]
@@ -50,33 +54,46 @@ def load_settings(name: str, path: Path = SETTINGS) -> dict[str, Any]:
 
 
 class VisitData:
-    """Batches of samples for :func:`callibench.training.fit`: a GraphBatch plus padded targets."""
+    """Batches of samples for :func:`callibench.training.fit`: a GraphBatch plus the padded
+    coverage targets (``FontSample.targets``).
 
-    def __init__(self, samples: list[FontSample]) -> None:
+    ``width_target``: "ink" (default) trains the width head on the local full width of the ink
+    the network sees (the graph's ``2 dt - 1`` px at the node: what /m draws against); "median"
+    on the font stroke's own width at the median (measured on the clean stroke masks, before the
+    appearance treatment: on 16 held-out characters 2.5 px wider than the treated ink on average).
+    """
+
+    def __init__(self, samples: list[FontSample], width_target: str = "ink") -> None:
+        if width_target not in ("ink", "median"):
+            raise ValueError(f"width_target must be 'ink' or 'median', got {width_target!r}")
         self.samples = samples
+        self.width_target = width_target
 
     def __len__(self) -> int:
         return len(self.samples)
 
     def batch(self, indices: np.ndarray, epoch: int) -> dict[str, Any]:
         ss = [self.samples[int(i)] for i in indices]
-        T = max(len(s.labels) for s in ss)
+        T = max(len(s.targets) for s in ss)
         B = len(ss)
         tgt = np.full((B, T), -1, np.int64)
         w = np.zeros((B, T), np.float32)
         pu = np.zeros((B, T), np.float32)
         for b, s in enumerate(ss):
-            n = len(s.labels)
-            tgt[b, :n] = s.labels.nodes
-            w[b, :n] = s.labels.widths
-            pu[b, :n] = s.labels.penup
+            lab = s.targets
+            n = len(lab)
+            if len(np.unique(lab.nodes)) != n:
+                raise ValueError(f"ghtr training sample {s.char!r}: its targets repeat a node, which the visited-node mask forbids")
+            tgt[b, :n] = lab.nodes
+            w[b, :n] = s.graph.width[lab.nodes] if self.width_target == "ink" else lab.widths
+            pu[b, :n] = lab.penup
         gb = collate([s.graph for s in ss])
         # a plain dict of tensors, so the loop moves it to the device
         return {"graph": {f: getattr(gb, f) for f in GRAPH_FIELDS}, "tgt": torch.from_numpy(tgt), "width": torch.from_numpy(w), "penup": torch.from_numpy(pu)}
 
 
-def make_loss(lambda_width: float, lambda_penup: float, width_scale_px: float = 32.0):
-    """loss(model, batch) -> {"loss", "ce", "width", "penup"} (means over valid steps)."""
+def make_loss(lambda_width: float, lambda_penup: float, width_scale_px: float = 32.0, lambda_coverage: float = 1.0):
+    """loss(model, batch) -> {"loss", "ce", "width", "penup", "coverage"} (means over valid steps)."""
 
     def loss(model: torch.nn.Module, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
         tgt = batch["tgt"]
@@ -92,7 +109,10 @@ def make_loss(lambda_width: float, lambda_penup: float, width_scale_px: float = 
         vm = valid.float()
         wl = ((out["width"] - batch["width"]).abs() / width_scale_px * vm).sum() / vm.sum()
         pl = (F.binary_cross_entropy_with_logits(out["penup"], batch["penup"], reduction="none") * vm).sum() / vm.sum()
-        return {"loss": ce + lambda_width * wl + lambda_penup * pl, "ce": ce, "width": wl, "penup": pl}
+        p_stop = torch.softmax(out["logits"][:, :T], dim=-1)[..., -1]  # (B, T): stop chosen before a target node
+        cov = (p_stop * out["unvisited"][:, :T] * vm).sum() / vm.sum()
+        return {"loss": ce + lambda_width * wl + lambda_penup * pl + lambda_coverage * cov, "ce": ce, "width": wl,
+                "penup": pl, "coverage": cov}
 
     return loss
 
@@ -125,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     samples, skipped = build_samples(train_chars, seed=args.seed, gcfg=gc,
                                      cache=run / f"cache_train_{len(train_chars)}.pkl", log=log)
     log(f"data: {len(samples)} characters ({dict(skipped)} skipped) in {time.time() - t0:.0f} s; "
-        f"mean steps {np.mean([len(s.labels) for s in samples]):.0f}")
+        f"mean steps {np.mean([len(s.targets) for s in samples]):.0f}")
     import hashlib
 
     data_hash = hashlib.sha256(("".join(train_chars) + repr(sorted(conf.items()))).encode()).hexdigest()[:16]
@@ -135,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
                       weight_decay=float(tc.get("weight_decay", 0.0)), seed=args.seed, device=args.device,
                       checkpoint_every=int(tc.get("checkpoint_every", 100)), max_steps=args.max_steps,
                       progress=not args.quiet)
-    res = fit(model, make_loss(float(tc["lambda_width"]), float(tc["lambda_penup"]), mc.width_scale_px),
-              VisitData(samples), loop, run / mc.name, run_info={"model": mc.to_dict(), "graph": conf["graph"], "train": tc},
+    res = fit(model, make_loss(float(tc["lambda_width"]), float(tc["lambda_penup"]), mc.width_scale_px,
+                               float(tc.get("lambda_coverage", 1.0))),
+              VisitData(samples, tc.get("width_target", "ink")), loop, run / mc.name, run_info={"model": mc.to_dict(), "graph": conf["graph"], "train": tc},
               data_hash=data_hash, command=command, log=log, log_every=1)
     if res.finished:
         out = Path(args.out) if args.out else HERE / "weights" / f"{mc.name}.safetensors"

@@ -22,7 +22,7 @@ from .model import GHTRNet, ModelConfig
 
 __all__ = ["WEIGHTS_FORMAT", "WeightsError", "save_weights", "load_weights"]
 
-WEIGHTS_FORMAT = "callibench-ghtr 1"
+WEIGHTS_FORMAT = "callibench-ghtr 2"  # 2: visited-node mask, adjacency and free-neighbour pointer features
 
 
 class WeightsError(ValueError):
