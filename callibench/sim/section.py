@@ -58,7 +58,9 @@ def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     lo = c.min(axis=1)
     hi = c.max(axis=1)
     h = max(float(params.grid_mm), float(np.max(hi - lo)) / 400.0)
-    return _trace(((c - lo[:, None]) * (1.0 / h)).astype(np.int64), lo, hi, h, params)
+    u = c - lo[:, None]
+    u *= 1.0 / h
+    return _trace(u.astype(np.intp), lo, hi, h, params)
 
 
 def _trace(ij0: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> np.ndarray:
@@ -68,11 +70,13 @@ def _trace(ij0: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: float, params: Br
     r_splat = max(1, int(round(params.splat_radius_mm / h)))
     r_close = int(round(close_mm / h))
     margin = r_splat + r_close + 2
-    ij = ij0 + margin
     W = int(np.floor((hi[0] - lo[0]) / h)) + 2 * margin + 2
     H = int(np.floor((hi[1] - lo[1]) / h)) + 2 * margin + 2
     occ = np.zeros((H, W), dtype=np.uint8)
-    occ[ij[1], ij[0]] = 255
+    flat = ij0[1] * W
+    flat += ij0[0]
+    flat += margin * (W + 1)  # cell (row ij0[1] + margin, column ij0[0] + margin)
+    occ.ravel()[flat] = 255
     # Splat then close = dilate by (splat + close) then erode by close: one pass fewer.
     occ = cv2.dilate(occ, _disc(r_splat + r_close))
     if r_close > 0:
