@@ -24,8 +24,9 @@ the image area-resized to ``image_px``; ``target_ink`` = the same coverage at ``
 Stage V's rendered ink must reproduce); ``skeleton_len_mm`` = length of the skeleton of the
 256 px image (:func:`.priors.skeleton_length_mm`), the reference of Omega_len: for font renders
 of the clean render before the appearance treatment (dry brush and texture give the treated
-image's skeleton spurs: on 4,000 renders the treated skeletons' 95th percentile was 818-1,018 mm
-for four of the six sources against 469 mm for the v2 scans), for scans of the scan itself.
+image's skeleton spurs: over the 4,000 renders of the cached set the treated skeletons' 95th
+percentile per source was 617-1,018 mm, the clean renders' 362-448 mm, the v2 scans' 469 mm),
+for scans of the scan itself.
 
 :func:`build_unlabeled_set` writes chunks atomically under ``cache`` (resumable) and one
 final ``.npz`` reloaded on the next call.
