@@ -215,7 +215,7 @@ PROTOCOL_REGISTRY: dict[str, ProtocolEntry] = {
     "s": ProtocolEntry("s", "callibench.protocols:ProtocolS", ("6dof", "centerline"),
                        "render through the particle brush simulator", "callibench evaluate"),
     "robot": ProtocolEntry("robot", "callibench.robot.replay_eval:RobotProtocol", ("6dof", "centerline"),
-                           "/s ink of what a simulated arm executed", "callibench robot evaluate"),
+                           "CalliTraj-synth world ink of what a simulated arm executed", "callibench robot evaluate"),
     "forward": ProtocolEntry("forward", "callibench.eval.table1:ForwardProtocol", ("trajectory",),
                              "Table I: a forward model driven by the recorded trajectory", "scripts/table1_forward_models.py"),
 }
