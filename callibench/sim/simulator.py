@@ -592,6 +592,7 @@ def simulate_batch(
             states.c[has] = 1.0
             states.mu[has], states.sigma[has], states.F[has] = mu, sigma, F
         final_b = np.ascontiguousarray(final[b])
+        up = upper_lv[:Tb]
         parts = np.ascontiguousarray(rec[b, :Tb]) if rec is not None else None
         results.append(
             SimResult(
@@ -608,8 +609,8 @@ def simulate_batch(
                 canvas=canvas,
                 seed=int(seed),
                 timings={"particles_s": t_particles / len(trajs), "sections_s": t_sec, "ink_s": t_ink,
-                         "air_frames": int(air_mask[:Tb].sum()), "upper_frames": int(np.count_nonzero(upper_lv[:Tb])),
-                         "upper_levels_mean": float(upper_lv[:Tb][upper_lv[:Tb] > 0].mean()) if upper_lv[:Tb].any() else 0.0},
+                         "air_frames": int(air_mask[:Tb].sum()), "upper_frames": int(np.count_nonzero(up)),
+                         "upper_levels_mean": float(up[up > 0].mean()) if up.any() else 0.0},
                 air=air_mask[:Tb].copy(),
             )
         )
