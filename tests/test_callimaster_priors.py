@@ -212,3 +212,15 @@ def test_real_loss_weights_round_trip():
     assert RL.RealLossWeights.from_dict(w.to_dict()) == w
     with pytest.raises(ValueError, match="unknown fields"):
         RL.RealLossWeights.from_dict({"lambda_q": 1.0})
+
+
+def test_synth_trajectories_satisfy_the_height_band(demo_root):
+    """The band's defaults come from CalliTraj-synth: the demo root's train logs (same generator) lie inside it."""
+    from callibench.baselines.callimaster.data_checks import prior_stats
+
+    st = prior_stats(demo_root)
+    assert st["n_logs"] == 5
+    lo, hi = Pr.Z_BAND_MM
+    assert st["z_min_mm"][0] >= lo and st["z_max_mm"][-1] <= hi
+    assert st["omega_z_default_band"][-1] == 0.0
+    assert 0.3 < st["contact_len_over_skeleton_len"][3] < 3.0
