@@ -58,10 +58,10 @@ MAX_FRAMES = 4000
 class RealLossWeights:
     """Weights and constants of eq. 11. The paper gives no values; these are scale choices, not
     tuned (no Stage V run had been made when they were set), each making a gross violation cost
-    a noticeable fraction of L_img. Measured on 16 cached Stage IV pseudo-actions with their clean
-    font images as targets (128 px): L_img 4.76 [4.12, 5.41] (batch means), while the weighted priors
-    are small there (Omega_z 0.001, Omega_len ratio L / S 1.18, Omega_revisit 0.020, Omega_break
-    0.0015), so on plausible trajectories the image term dominates:
+    a noticeable fraction of L_img. Measured on 32 cached Stage IV pseudo-actions with their clean
+    font images as targets (128 px; ``data_checks pseudo-check``): L_img 4.77 [4.33, 5.17] (batch
+    means), while the priors are small there (Omega_z 0.001, contact-path / skeleton length 1.17,
+    Omega_revisit 0.023, Omega_break 0.0014), so on plausible trajectories the image term dominates:
 
     Attributes:
         lambda_z: Omega_z, mm^-2 (the whole trajectory 1 mm outside its band costs 0.1).
