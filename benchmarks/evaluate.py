@@ -8,8 +8,9 @@ replaced, measured in one run and reported as ratios.
 For each (split, method) the first ``--n`` samples are predicted once, then each prediction
 is rendered under /s twice, alternating the order per sample: with
 ``simulate(..., engine="reference")`` (the loop that rendered the committed rows: every frame
-integrated, ink frame by frame) and with the default fast engine (closed-form air, the
-level-major loop, batched ink). Stages, in seconds per sample: ``predict`` (once),
+integrated, footprints and ink frame by frame) and with the default fast engine (closed-form
+air, the upper levels in closed form while the tip works, the level-major loop, the footprint
+layout and the ink of all frames at once). Stages, in seconds per sample: ``predict`` (once),
 ``resample`` (Centerline -> trajectory, or the 240 Hz / 0.3 mm resampling of a trajectory),
 ``particles``, ``sections``, ``ink`` (from ``SimResult.timings``) and ``metrics`` (every image
 metric against the sample's ink). ``render`` = resample + simulate, what the evaluation times
