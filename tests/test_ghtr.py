@@ -455,3 +455,37 @@ def test_committed_weights_reproduce_their_reference():
         assert got[name]["nodes"] == r["nodes"], name
         assert got[name]["penup"] == r["penup"] and got[name]["capped"] == r["capped"]
         np.testing.assert_allclose(got[name]["widths_px"], r["widths_px"], atol=1e-4)
+
+
+def test_close_ink_fills_streaks_and_small_holes_only():
+    from callibench.baselines.ghtr.graph import close_ink
+
+    ink = np.zeros((H, W), bool)
+    ink[100:140, 0:200] = True  # touches the left border
+    ink[119:121, 20:180] = False  # a 2 px dry-brush streak along the stroke
+    ink[60:80, 60:80] = True
+    ink[62:78, 62:78] &= ~(np.add.outer(np.arange(16), np.arange(16)) % 5 == 0)  # pinhole lines inside
+    big = np.zeros((H, W), bool)
+    big[150:250, 150:250] = True
+    big[180:220, 180:220] = False  # a 1,600 px hole: a real counter, kept
+    ink |= big
+    out = close_ink(ink, 2, 64)
+    assert out[119:121, 20:180].all()  # the streak is closed
+    assert out[60:80, 60:80].all()  # the pinholes are filled
+    assert not out[185:215, 185:215].any()  # the large hole stays
+    assert out[100:140, 0].all()  # no erosion at the image border
+    assert not out[0:50].any() and np.all(out >= ink)  # nothing far away, ink only added
+
+
+def test_graph_over_the_cap_closes_streaks_before_coarsening():
+    im = np.zeros((H, W), np.float32)
+    im[100:140, 20:236] = 1.0
+    for r in range(104, 137, 4):
+        im[r, 24:232] = 0.0  # dry-brush streaks: the 0.5 threshold splits the stroke into 9 slivers
+    base = build_graph(im, GraphConfig(close_px=0, hole_px=0, max_nodes=10_000))
+    cfg = GraphConfig(max_nodes=base.n_nodes - 1)
+    g = build_graph(im, cfg)
+    assert g.n_nodes <= cfg.max_nodes and g.steps == (cfg.step_px, cfg.contour_step_px)  # closed, not coarsened
+    assert _counts(g)["branch"] < _counts(base)["branch"]
+    off = build_graph(im, GraphConfig(close_px=0, hole_px=0, max_nodes=base.n_nodes - 1))
+    assert off.steps[0] > cfg.step_px  # without the fallback only the spacing could give

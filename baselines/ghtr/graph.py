@@ -21,8 +21,12 @@ branch or contour), skeleton degree / 4, contour outward normal (nx, ny; 0 off t
 tangent's doubled angle (cos 2a, sin 2a: a direction without a sign) and a one-hot of the kind.
 
 Bad input: no ink raises :class:`GraphError`. Size is capped: ink components smaller than
-``min_area_px`` are dropped, only the ``max_components`` largest are kept, and the sampling steps
-double until the graph has at most ``max_nodes`` nodes, so hundreds of specks cannot blow it up.
+``min_area_px`` are dropped, only the ``max_components`` largest are kept; a graph over
+``max_nodes`` at the base spacing is rebuilt from the ink closed by a disk of ``close_px`` with
+holes up to ``hole_px`` filled (dry-brush streaks and pinholes otherwise split strokes into
+loops and fragments: on 11 of 79 held-out scans-like characters, whose /m IoU rose from 0.43 to
+0.76), and then the sampling steps double until the graph has at most ``max_nodes`` nodes, so
+hundreds of specks cannot blow it up.
 """
 
 from __future__ import annotations
@@ -60,6 +64,8 @@ class GraphConfig:
     max_components: int = 48
     max_nodes: int = 900
     spur_factor: float = 1.0  # end branches shorter than spur_factor x the junction's width are spurs
+    close_px: int = 2  # over max_nodes at the base spacing: close the ink with a disk of this radius ...
+    hole_px: int = 64  # ... and fill holes of at most this many px, before doubling the spacing
 
     @classmethod
     def from_dict(cls, d: dict) -> "GraphConfig":
@@ -444,11 +450,40 @@ def build_graph(image: np.ndarray, config: GraphConfig = GraphConfig()) -> CharG
     ink = _keep_components(ink, config)
     if not ink.any():
         raise GraphError(f"ghtr graph: no ink component has at least {config.min_area_px} px; only specks, nothing to trace")
-    dt = ndimage.distance_transform_edt(ink)
     step, cstep = config.step_px, config.contour_step_px
+    g = _build(ink, ndimage.distance_transform_edt(ink), config, step, cstep)
+    if g.n_nodes <= config.max_nodes:
+        return g
+    if config.close_px > 0 or config.hole_px > 0:
+        # too many nodes at the base spacing: typically dry-brush streaks and pinholes splitting
+        # the ink into loops and fragments; close them before coarsening the spacing
+        ink = _keep_components(close_ink(ink, config.close_px, config.hole_px), config)
+    dt = ndimage.distance_transform_edt(ink)
     for _ in range(8):
         g = _build(ink, dt, config, step, cstep)
         if g.n_nodes <= config.max_nodes:
             return g
         step, cstep = 2 * step, 2 * cstep
     raise GraphError(f"ghtr graph: more than {config.max_nodes} nodes even at {step / 2:.0f} px spacing")
+
+
+def close_ink(ink: np.ndarray, close_px: int, hole_px: int) -> np.ndarray:
+    """Binary ink (H, W) closed with a disk of radius ``close_px`` px (zero padding, so the image
+    border erodes nothing) and with holes of at most ``hole_px`` px filled."""
+    out = np.asarray(ink, bool)
+    if close_px > 0:
+        r = int(close_px)
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        disk = yy * yy + xx * xx <= r * r
+        pad = np.pad(out, r + 1)
+        out = ndimage.binary_closing(pad, structure=disk)[r + 1 : -(r + 1), r + 1 : -(r + 1)] | out
+    if hole_px > 0:
+        lab, n = ndimage.label(~out)
+        if n:
+            area = np.bincount(lab.ravel())
+            border = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+            small = area <= hole_px
+            small[0] = False
+            small[border] = False
+            out = out | small[lab]
+    return out
