@@ -71,16 +71,23 @@ BASELINES: dict[str, str] = {
     "ghtr": "ghtr:GHTRMethod",
     "callimaster": "callimaster:CallimasterMethod",
     "callimaster-stage4": "callimaster:CallimasterStage4Method",
+    "baseline": "baseline:BaselineMethod",
+    "callimaster-nopt": "callimaster:ablations:CallimasterNoPTMethod",
+    "callimaster-nomi": "callimaster:ablations:CallimasterNoMIMethod",
+    "callimaster-no6dof": "callimaster:ablations:CallimasterNo6DoFMethod",
 }
 BASELINES_PACKAGE = "callibench.baselines"  # where baselines/ is installed (setup.py)
 
 
 def baseline_target(spec: str) -> str:
-    """``"<family>:<Class>"`` -> the import string ``"callibench.baselines.<family>.method:<Class>"``."""
+    """``"<family>:<Class>"`` -> the import string ``"callibench.baselines.<family>.method:<Class>"``;
+    ``"<family>:<module>:<Class>"`` (a family's method in another module) -> ``...<family>.<module>:<Class>``."""
     family, sep, attr = spec.partition(":")
-    if not sep or not family or not attr:
-        raise ValueError(f"baseline entry {spec!r} must have the form '<family>:<Class>'")
-    return f"{BASELINES_PACKAGE}.{family}.method:{attr}"
+    module, sep2, cls = attr.partition(":")
+    module, attr = (module, cls) if sep2 else ("method", attr)
+    if not sep or not family or not attr or not module:
+        raise ValueError(f"baseline entry {spec!r} must have the form '<family>:<Class>' or '<family>:<module>:<Class>'")
+    return f"{BASELINES_PACKAGE}.{family}.{module}:{attr}"
 
 
 @dataclass
