@@ -70,32 +70,52 @@ class FontPathData:
 
 
 def build_targets(chars: Sequence[str], T: int = 384, data: str | Path | None = None,
-                  cache: str | Path | None = None) -> dict[str, np.ndarray]:
+                  cache: str | Path | None = None, chunk: int = 50, log=None) -> dict[str, np.ndarray]:
     """Stacked :func:`.model.path_targets` of ``chars`` on the default canvas: ``xy`` (N, T, 2),
-    ``width`` (N, T), ``pen`` (N, T) float32. Cached as ``<cache>/baseline-targets-<hash>.npz`` (atomic).
+    ``width`` (N, T), ``pen`` (N, T) float32. Cached as ``<cache>/baseline-targets-<hash>.npz``; while
+    it is built every ``chunk`` characters go to ``<cache>/baseline-targets-<hash>.parts/`` (atomic
+    writes), so a killed build resumes where it stopped.
 
     Raises ValueError naming the character when its stroke data cannot make targets."""
     from callibench.atomic import atomic_write
     from callibench.canvas import DEFAULT_CANVAS
     from callibench.data.fontdata import load_character
 
-    key = hashlib.sha256(json.dumps([list(chars), T, DEFAULT_CANVAS.to_dict()], ensure_ascii=False).encode()).hexdigest()[:12]
-    f = Path(cache) / f"baseline-targets-{key}.npz" if cache is not None else None
-    if f is not None and f.is_file():
-        z = np.load(f)
-        return {k: z[k] for k in ("xy", "width", "pen")}
-    rows = []
-    for ch in chars:
-        try:
-            rows.append(path_targets(load_character(ch, DEFAULT_CANVAS, data).centerline, DEFAULT_CANVAS.size_mm, T))
-        except ValueError as e:
-            raise ValueError(f"character {ch!r}: {e}") from e
-    out = {"xy": np.stack([r.xy for r in rows]).astype(np.float32), "width": np.stack([r.width for r in rows]).astype(np.float32),
-           "pen": np.stack([r.pen for r in rows]).astype(np.float32)}
-    if f is not None:
+    def save(f: Path, arrays: dict[str, np.ndarray]) -> None:
         f.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(f, "wb") as fh:
-            np.savez_compressed(fh, **out)
+            np.savez_compressed(fh, **arrays)
+
+    def make(part: Sequence[str]) -> dict[str, np.ndarray]:
+        rows = []
+        for ch in part:
+            try:
+                rows.append(path_targets(load_character(ch, DEFAULT_CANVAS, data).centerline, DEFAULT_CANVAS.size_mm, T))
+            except ValueError as e:
+                raise ValueError(f"character {ch!r}: {e}") from e
+        return {"xy": np.stack([r.xy for r in rows]).astype(np.float32), "width": np.stack([r.width for r in rows]).astype(np.float32),
+                "pen": np.stack([r.pen for r in rows]).astype(np.float32)}
+
+    key = hashlib.sha256(json.dumps([list(chars), T, DEFAULT_CANVAS.to_dict()], ensure_ascii=False).encode()).hexdigest()[:12]
+    if cache is None:
+        return make(chars)
+    f = Path(cache) / f"baseline-targets-{key}.npz"
+    if f.is_file():
+        z = np.load(f)
+        return {k: z[k] for k in ("xy", "width", "pen")}
+    parts = []
+    for i in range(0, len(chars), chunk):
+        pf = Path(cache) / f"baseline-targets-{key}.parts" / f"{i:06d}.npz"
+        if pf.is_file():
+            z = np.load(pf)
+            parts.append({k: z[k] for k in ("xy", "width", "pen")})
+            continue
+        parts.append(make(chars[i : i + chunk]))
+        save(pf, parts[-1])
+        if log is not None:
+            log(f"targets: {min(i + chunk, len(chars))}/{len(chars)} characters")
+    out = {k: np.concatenate([p[k] for p in parts]) for k in ("xy", "width", "pen")}
+    save(f, out)
     return out
 
 
@@ -181,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_chars is not None:
         chars, x = chars[: args.max_chars], x[: args.max_chars]
         va = va[va < args.max_chars]
-    targets = build_targets(chars, mc.T, cache=Path(args.target_cache or args.run_dir))
+    targets = build_targets(chars, mc.T, cache=Path(args.target_cache or args.run_dir), log=log)
     info = {"n": len(chars), "hash": array_hash(x, targets["xy"], targets["width"], targets["pen"]),
             "chars_hash": hashlib.sha256("".join(chars).encode()).hexdigest()[:16],
             "inputs": "CalliMaster Stage IV images: " + str(ps.meta.get("inputs", "")), "pseudo_set_meta_version": ps.meta.get("version"),
