@@ -17,7 +17,7 @@ from callibench.baselines.callimaster.ablations import (
     train_command,
     variant_settings,
 )
-from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig, UNorm
+from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig, UNorm, prepare_input
 from callibench.baselines.callimaster.method import CallimasterStage4Method
 from callibench.baselines.callimaster.train_char import load_char_settings
 from callibench.canvas import Canvas
@@ -129,3 +129,20 @@ def test_registered():
     for name, out in (("callimaster-nopt", "6dof"), ("callimaster-nomi", "6dof"), ("callimaster-no6dof", "centerline")):
         m = get_method(name)
         assert m.name == name and m.output == out
+
+
+def test_no6dof_output_trains_through_stage5_loss():
+    """The upright (identity-rotation) positions of output "centerline" pass L_real (eq. 11) through the
+    frozen surrogate and renderer with finite gradients on the position head (a short 0.4 s character)."""
+    from callibench.baselines.callimaster.real_loss import RealLossWeights
+    from callibench.baselines.callimaster.train_char import make_stage5_loss
+
+    torch.manual_seed(0)
+    net = CharacterPredictor(_tiny(output="centerline"), UNorm(log_dur_mean=float(np.log(0.4)), log_dur_std=0.05))
+    x = torch.from_numpy(prepare_input(_bar(), net.config))[None]
+    target = torch.from_numpy(_bar())[None]  # 32 px coverage of the 80 mm cell
+    loss_fn = make_stage5_loss(None, RealLossWeights(), None, render_px=32)
+    out = loss_fn(net, {"x": x, "target_ink": target, "skeleton_len_mm": torch.tensor([60.0])})
+    out["loss"].backward()
+    g = net.u_head.weight.grad
+    assert torch.isfinite(out["loss"]) and g is not None and torch.all(torch.isfinite(g)) and float(g.abs().sum()) > 0
