@@ -146,3 +146,13 @@ def test_no6dof_output_trains_through_stage5_loss():
     out["loss"].backward()
     g = net.u_head.weight.grad
     assert torch.isfinite(out["loss"]) and g is not None and torch.all(torch.isfinite(g)) and float(g.abs().sum()) > 0
+
+
+def test_baseline_target_module_form():
+    from callibench.methods import baseline_target
+
+    assert baseline_target("skeleton:SkeletonMethod") == "callibench.baselines.skeleton.method:SkeletonMethod"
+    assert baseline_target("callimaster:ablations:X") == "callibench.baselines.callimaster.ablations:X"
+    for bad in ("callimaster", "callimaster:", ":X", "callimaster::X", "callimaster:ablations:"):
+        with pytest.raises(ValueError, match="must have the form"):
+            baseline_target(bad)
