@@ -156,3 +156,31 @@ def test_baseline_target_module_form():
     for bad in ("callimaster", "callimaster:", ":X", "callimaster::X", "callimaster:ablations:"):
         with pytest.raises(ValueError, match="must have the form"):
             baseline_target(bad)
+
+
+def test_nomi_chain_mae_to_stage4_on_ink_alone(tmp_path):
+    """inputs "i": MAE pretrains a 1-channel encoder, which Stage IV loads; an [I, S, D] encoder is refused."""
+    from callibench.baselines.callimaster.train_char import load_mae_encoder, save_mae, train_mae, train_stage4
+
+    cfg = _tiny(inputs="i")
+    rng = np.random.default_rng(0)
+    n, T = 8, cfg.T
+    x = np.stack([prepare_input(np.roll(_bar(), int(rng.integers(-4, 4)), axis=0), _tiny()) for _ in range(n)]).astype(np.float16)
+    st = {"mask_ratio": 0.6, "patch_px": 8, "decoder_dim": 16, "epochs": 1, "batch_size": 4, "lr": 2e-3, "checkpoint_every": 10}
+    mae = train_mae(x, cfg, st, tmp_path / "mae", seed=0, progress=False, log=lambda m: None)
+    assert mae.finished and mae.model.encoder.stem[0].in_channels == 1
+    save_mae(tmp_path / "mae-w", mae.model, {})
+    enc, _ = load_mae_encoder(tmp_path / "mae-w", cfg)
+    with pytest.raises(ValueError, match="inputs"):
+        load_mae_encoder(tmp_path / "mae-w", _tiny())
+    t = np.linspace(0, 1, T)
+    u = np.zeros((n, T, 9), np.float32)
+    u[..., 0], u[..., 1], u[..., 2], u[..., 3], u[..., 7] = 20 + 40 * t, 40.0, 2.0, 1.0, 1.0
+    arrays = {"x": x, "u": u, "contact": np.ones((n, T), np.float32), "phase": np.full((n, T), 2, np.int64),
+              "duration": np.full(n, 3.0, np.float32)}
+    res, _, _ = train_stage4(arrays, cfg, {"epochs": 1, "batch_size": 4, "lr": 1e-3, "checkpoint_every": 10}, tmp_path / "s4",
+                             encoder_state=enc, seed=0, progress=False, log=lambda m: None)
+    assert res.finished
+    with torch.no_grad():
+        out = res.model(torch.from_numpy(x[:2, :1].astype(np.float32)))
+    assert out["u"].shape == (2, T, 9) and torch.all(torch.isfinite(out["u"]))
