@@ -78,8 +78,9 @@ def sequence_to_centerline(graph: CharGraph, nodes: np.ndarray, widths_px: np.nd
     between them (:meth:`CharGraph.hop_points`), others along the shortest skeleton path if it
     is at most ``jump_px`` long (its inner nodes and pixels inserted; typically the pen passing
     through a junction another stroke drew), and the pen lifts otherwise (never a chord across
-    the paper); inserted points get widths interpolated between the two nodes' predicted widths; without ``route`` (version 1), the
-    pen lifts where two consecutive nodes are more than ``jump_px`` apart. Repeated nodes collapse.
+    the paper); inserted points get widths interpolated between the two nodes' predicted
+    widths. Without ``route`` (version 1), the pen lifts where two consecutive nodes are more
+    than ``jump_px`` apart. Repeated nodes collapse.
     """
     nodes = np.asarray(nodes).astype(np.int64)
     routes: dict[tuple[int, int], list[int]] = {}
