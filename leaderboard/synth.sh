@@ -2,14 +2,15 @@
 # Rows of the committed leaderboard on a CalliTraj-synth root (synthetic data), then the tables.
 # Run from the repository root:  bash leaderboard/synth.sh ROOT
 # ROOT is built by:  callibench data synth --n 1000 --out ROOT --seed 0 --workers 2
-# Old rows of the same runs are removed first, so the results hold one run per line.
+# Old rows of the runs made here are removed first, so the results hold one run per line.
 set -euo pipefail
 ROOT=${1:?usage: bash leaderboard/synth.sh ROOT}
 CB=${CB:-callibench}
 PY=${PY:-python}
 R=leaderboard/results
 DS=$(basename "$(cd "$ROOT" && pwd)")
-rm -rf "$R"/*__"$DS"__collected__*
+# Only the lines this script makes (the learned methods' lines of the same root are kept).
+for m in centerline particle surrogate oracle skeleton; do rm -rf "$R"/"$m"__"$DS"__collected__*; done
 # Table I (forward models on collected), with the fidelity summary of the shipped surrogate.
 $PY scripts/table1_forward_models.py --data "$ROOT" --out "$R" --summary callibench/assets/surrogate/small/fidelity.json
 # Tables II and III.
