@@ -54,7 +54,12 @@ def test_title_fits_with_one_or_two_methods(monkeypatch, tmp_path, names, column
 
 
 def test_title_that_fits_is_left_alone(monkeypatch, tmp_path):
-    paths, figs = _draw(monkeypatch, tmp_path, ["skeleton__fonts__regular__s__sim.jsonl"])
+    # every committed line of the Regular scans: a figure with many method columns, wide enough
+    # for its title on one line
+    names = sorted(p.name for p in RESULTS.glob("*__fonts__regular__*.jsonl"))
+    paths, figs = _draw(monkeypatch, tmp_path, names)
+    assert len(figs) == 1 and max(ax.get_subplotspec().colspan.stop for ax in figs[0].axes) >= 4
     assert "\n" not in figs[0]._suptitle.get_text()
-    # committed figure of the same rows, drawn before fit_title existed: the same bytes
+    _check_title_inside(figs[0])
+    # the committed figure of the same rows (leaderboard/make.sh): the same bytes
     assert paths[0].read_bytes() == (REPO / "leaderboard" / "figures" / "fonts__regular.png").read_bytes()
