@@ -38,7 +38,7 @@ import torch
 import torch.nn.functional as Fn
 from torch import nn
 
-from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig
+from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig, config_mismatch, state_mismatch
 from callibench.trajectory import Centerline, arc_length, resample_polyline
 
 __all__ = [
@@ -218,19 +218,14 @@ def load_baseline(path: str | Path, expect: CharConfig | None = None) -> tuple[B
         raise BaselineCheckpointError(f"{f}: fields kind/version are {cfg.get('kind')!r}/{cfg.get('version')!r}; "
                                       f"this code reads {KIND!r}/{VERSION}")
     conf = CharConfig.from_dict(cfg["model"])
-    if expect is not None and conf != expect:
-        a, b = conf.to_dict(), expect.to_dict()
-        diff = "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k])
-        raise BaselineCheckpointError(f"{f}: the checkpoint was trained under another config; differing fields: {diff}. "
-                                      "Use weights of this config or select the config the weights were trained with.")
+    problem = config_mismatch(f, conf, expect)
+    if problem:
+        raise BaselineCheckpointError(problem)
     model = BaselinePredictor(conf)
     state = load_file(str(path / "model.safetensors"))
-    own = model.state_dict()
-    bad = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
-    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
-    if missing or unexpected or bad:
-        raise BaselineCheckpointError(f"{path}: weights do not match the stored config (missing {missing[:5]}, "
-                                      f"unexpected {unexpected[:5]}, shapes differ {bad[:5]})")
+    problem = state_mismatch(path, model, state)
+    if problem:
+        raise BaselineCheckpointError(problem)
     model.load_state_dict(state)
     model.eval()
     return model, cfg

@@ -443,6 +443,27 @@ def save_character(path: str | Path, model: CharacterPredictor, info: dict[str, 
     return path
 
 
+def config_mismatch(f: Path, conf: CharConfig, expect: CharConfig | None) -> str | None:
+    """Why a checkpoint's config (read from ``f``) is not ``expect``, naming the differing fields; None if it is."""
+    if expect is None or conf == expect:
+        return None
+    a, b = conf.to_dict(), expect.to_dict()
+    diff = "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k])
+    return (f"{f}: the checkpoint was trained under another config; differing fields: {diff}. "
+            "Use weights of this config or select the config the weights were trained with.")
+
+
+def state_mismatch(path: Path, model: nn.Module, state: dict[str, torch.Tensor]) -> str | None:
+    """Why the weights ``state`` (from ``path``) do not fit ``model`` (missing, unexpected, other shapes); None if they do."""
+    own = model.state_dict()
+    bad = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
+    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    if missing or unexpected or bad:
+        return (f"{path}: weights do not match the stored config (missing {missing[:5]}, "
+                f"unexpected {unexpected[:5]}, shapes differ {bad[:5]})")
+    return None
+
+
 def load_character(path: str | Path, expect: CharConfig | None = None) -> tuple[CharacterPredictor, dict[str, Any]]:
     """Load a folder written by :func:`save_character` (model in eval mode, its config dict).
 
@@ -463,19 +484,14 @@ def load_character(path: str | Path, expect: CharConfig | None = None) -> tuple[
         raise CharCheckpointError(f"{f}: fields kind/version are {cfg.get('kind')!r}/{cfg.get('version')!r}; "
                                   f"this code reads 'callimaster-character'/{CHECKPOINT_VERSION}")
     conf = CharConfig.from_dict(cfg["model"])
-    if expect is not None and conf != expect:
-        a, b = conf.to_dict(), expect.to_dict()
-        diff = "; ".join(f"{k}: checkpoint {a[k]!r}, expected {b[k]!r}" for k in a if a[k] != b[k])
-        raise CharCheckpointError(f"{f}: the checkpoint was trained under another config; differing fields: {diff}. "
-                                  "Use weights of this config or select the config the weights were trained with.")
+    problem = config_mismatch(f, conf, expect)
+    if problem:
+        raise CharCheckpointError(problem)
     model = CharacterPredictor(conf, UNorm.from_dict(cfg["normalization"]))
     state = load_file(str(path / "model.safetensors"))
-    own = model.state_dict()
-    bad = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
-    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
-    if missing or unexpected or bad:
-        raise CharCheckpointError(f"{path}: weights do not match the stored config (missing {missing[:5]}, "
-                                  f"unexpected {unexpected[:5]}, shapes differ {bad[:5]})")
+    problem = state_mismatch(path, model, state)
+    if problem:
+        raise CharCheckpointError(problem)
     model.load_state_dict(state)
     model.eval()
     return model, cfg
