@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     from callibench.training import line_logger
 
     from .character import CharConfig
-    from .train_char import run_mae, run_stage4, run_stage5
+    from .train_char import run_mae, run_stages_iv_v
 
     ap = argparse.ArgumentParser(prog="python -m callibench.baselines.callimaster.ablations", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", required=True, choices=sorted(VARIANTS))
@@ -225,12 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             run_mae(args, conf, log)
         log(f"MAE done at {time.time() - t0:.0f} s")
-    if args.stage in ("4", "all"):
-        run_stage4(args, conf, log)
-        log(f"stage IV done at {time.time() - t0:.0f} s")
-    if args.stage in ("5", "all"):
-        run_stage5(args, conf, log)
-        log(f"stage V done at {time.time() - t0:.0f} s")
+    run_stages_iv_v(args, conf, log, t0)
     return 0
 
 

@@ -392,6 +392,16 @@ def run_stage5(args, conf, log) -> Path:
     return out
 
 
+def run_stages_iv_v(args: argparse.Namespace, conf: dict[str, Any], log, t0: float) -> None:
+    """Stage IV then Stage V as ``args.stage`` asks ("4", "5" or "all"), logging the elapsed time after each."""
+    if args.stage in ("4", "all"):
+        run_stage4(args, conf, log)
+        log(f"stage IV done at {time.time() - t0:.0f} s")
+    if args.stage in ("5", "all"):
+        run_stage5(args, conf, log)
+        log(f"stage V done at {time.time() - t0:.0f} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m callibench.baselines.callimaster.train_char", description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="small", help="character config of baselines/callimaster/config.json (small | paper)")
@@ -427,12 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.stage in ("mae", "all") and not args.no_mae:
         run_mae(args, conf, log)
         log(f"MAE done at {time.time() - t0:.0f} s")
-    if args.stage in ("4", "all"):
-        run_stage4(args, conf, log)
-        log(f"stage IV done at {time.time() - t0:.0f} s")
-    if args.stage in ("5", "all"):
-        run_stage5(args, conf, log)
-        log(f"stage V done at {time.time() - t0:.0f} s")
+    run_stages_iv_v(args, conf, log, t0)
     return 0
 
 
