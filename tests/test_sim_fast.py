@@ -311,3 +311,30 @@ def test_footprints_of_many_frames_equal_frame_by_frame() -> None:
         xys.append(xy.astype(np.float32))
     one = np.stack([footprint_contour(x, prm) for x in xys])
     assert np.abs(footprint_contours(xys, prm) - one).max() < 1e-9
+
+
+def test_batched_ink_handles_vertices_on_sample_rows_and_columns() -> None:
+    # Axis-aligned boxes and diamonds whose vertices and edges fall exactly on fine sample rows
+    # and columns (ties in the crossings' sort), touching and crossing the canvas edges: the
+    # batched counts give the same image as frame-by-frame deposits, and a box covering whole
+    # pixels inks exactly them.
+    from callibench.sim import InkAccumulator
+
+    canvas = Canvas(size_mm=20.0, px=80)  # 0.25 mm per pixel, 1/16 mm per sample row at S = 4
+    polys = []
+    for x0, y0, s in [(2.0, 3.0, 1.0), (0.0, 0.0, 2.5), (18.5, 18.5, 3.0), (5.125, 7.0625, 0.5), (-1.0, 10.0, 1.5)]:
+        polys.append(np.array([[x0, y0], [x0 + s, y0], [x0 + s, y0 + s], [x0, y0 + s]]))
+        c = np.array([x0 + s / 2, y0 + s / 2])
+        polys.append(c + np.array([[s / 2, 0.0], [0.0, s / 2], [-s / 2, 0.0], [0.0, -s / 2]]))
+    polys = np.array(polys)
+    e = np.array([1.0, 0.5] * 5)
+    one = InkAccumulator(canvas)
+    for p, x in zip(polys, e):
+        one.add(p, exposure=float(x))
+    many = InkAccumulator(canvas)
+    many.add_many(polys, e, max_cells=50)
+    assert one.image().tobytes() == many.image().tobytes()
+    box = InkAccumulator(canvas)
+    box.add_many(polys[:1])  # x 2..3 mm, y 3..4 mm: columns 8..11, rows 64..67 (v down)
+    img = box.image()
+    assert img.sum() == 16.0 and np.all(img[64:68, 8:12] == 1.0)

@@ -111,15 +111,22 @@ def polygon_coverage(poly_mm: np.ndarray, canvas: Canvas, supersample: int = 4) 
     return r0, c0, alpha
 
 
-def _coverage_many(polys_mm: np.ndarray, canvas: Canvas, supersample: int) -> list[tuple[int, int, np.ndarray | None]]:
-    """:func:`polygon_coverage` of N polygons (N, M, 2) mm at once -> per polygon (row0, col0,
-    alpha) or (0, 0, None) where it misses the canvas. Same crossings, columns and parities
-    as :func:`_scanline_fill` per polygon (the same float64 expressions element by element),
-    laid out as one flat array of every polygon's fine grid (rows of width w S + 1)."""
-    uv = canvas.mm_to_px(polys_mm)  # (N, M, 2)
-    if not np.all(np.isfinite(uv)):
-        raise ValueError("footprint polygon has non-finite vertices")
-    n_px, S = canvas.px, int(supersample)
+def _counts_many(uv: np.ndarray, n_px: int, supersample: int) -> list[tuple[int, int, np.ndarray | None]]:
+    """Per polygon of N polygons (N, M, 2) in continuous pixel coordinates (u, v) of a canvas of
+    n_px x n_px pixels (``Canvas.mm_to_px``): (row0, col0, counts) with counts float64 (h, w)
+    the number of the pixel's S x S sample points inside (0..S^2, exact integers; alpha =
+    counts / S^2), or (0, 0, None) where the polygon misses the canvas.
+
+    The same crossings, columns and parities as :func:`_scanline_fill` per polygon (the same
+    float64 expressions element by element): on each fine row the crossings' columns c_1 <=
+    c_2 <= ... (an even number) bound the inside cells [c_1, c_2), [c_3, c_4), ... (even-odd
+    rule), so a pixel's count is sum_m s_m clamp(c_m - j S, 0, S) over its S fine rows, with s_m
+    = -1, +1, -1, ... in sorted order. Each term is a step of two second differences on the
+    pixel row (at c_m // S and the column after it), so the counts of every polygon are one
+    weighted bincount and one running sum over the pixels (rows of w + 2, which the sum leaves
+    at 0: each fine row's signs cancel), instead of a parity over every fine cell.
+    """
+    S = int(supersample)
     c0 = np.maximum(np.floor(uv[..., 0].min(axis=1)).astype(np.int64), 0)
     c1 = np.minimum(np.ceil(uv[..., 0].max(axis=1)).astype(np.int64), n_px)
     r0 = np.maximum(np.floor(uv[..., 1].min(axis=1)).astype(np.int64), 0)
@@ -130,9 +137,11 @@ def _coverage_many(polys_mm: np.ndarray, canvas: Canvas, supersample: int) -> li
     if idx.size == 0:
         return out
     h, w = (r1 - r0)[idx], (c1 - c0)[idx]
-    Hf, Wf1 = h * S, w * S + 1  # fine rows, fine row width (one spill column)
-    size = Hf * Wf1
-    base = np.cumsum(size) - size
+    Hf = h * S  # fine rows of each polygon
+    Wp = w + 2  # pixel row width: the box, the spill column at w and the column after it
+    size = h * Wp
+    base = np.cumsum(size) - size  # each polygon's first pixel in the flat count array
+    rbase = np.cumsum(Hf) - Hf  # each polygon's first fine row in the global fine-row index
     q = (uv[idx] - np.stack([c0[idx], r0[idx]], axis=-1)[:, None, :].astype(np.float64)) * S  # (n, M, 2)
     x0, y0 = q[..., 0], q[..., 1]
     x1, y1 = np.concatenate([x0[:, 1:], x0[:, :1]], axis=1), np.concatenate([y0[:, 1:], y0[:, :1]], axis=1)
@@ -142,7 +151,7 @@ def _coverage_many(polys_mm: np.ndarray, canvas: Canvas, supersample: int) -> li
     cnt = np.maximum(r_hi - r_lo, 0)
     total = int(cnt.sum())
     M = uv.shape[1]
-    parity = np.zeros(int(size.sum()), dtype=np.uint8)
+    counts = np.zeros(int(size.sum()))
     if total:
         edge = np.repeat(np.arange(cnt.size), cnt)
         first = np.cumsum(cnt) - cnt
@@ -151,16 +160,23 @@ def _coverage_many(polys_mm: np.ndarray, canvas: Canvas, supersample: int) -> li
         yc = row + 0.5
         ya, xa = y0.ravel()[edge], x0.ravel()[edge]
         xc = xa + (yc - ya) * ((x1.ravel()[edge] - xa) / (y1.ravel()[edge] - ya))
-        col = np.clip(np.ceil(xc - 0.5), 0, (Wf1 - 1)[poly]).astype(np.int64)
-        marks = np.bincount(base[poly] + row * Wf1[poly] + col, minlength=int(size.sum()))
-        # Every fine row holds an even number of crossings, so the running parity restarts at 0
-        # at each row and each polygon: one cumulative sum serves them all.
-        parity = (np.cumsum(marks) & 1).astype(np.uint8)
+        col = np.clip(np.ceil(xc - 0.5), 0, (w * S)[poly]).astype(np.int64)
+        # Sort the crossings by (global fine row, column): each row's crossings are then
+        # consecutive and, all rows holding an even number, start at an even position.
+        span = int((w * S).max()) + 1
+        key = np.sort((rbase[poly] + row) * span + col)
+        grow, col = np.divmod(key, span)
+        poly = np.searchsorted(rbase, grow, side="right") - 1
+        prow = (grow - rbase[poly]) // S
+        qc, rem = np.divmod(col, S)
+        sgn = np.where(np.arange(total) % 2 == 0, -1.0, 1.0)
+        at = base[poly] + prow * Wp[poly] + qc
+        counts = np.bincount(np.concatenate([at, at + 1]), weights=np.concatenate([sgn * (rem - S), -sgn * rem]),
+                             minlength=int(size.sum()))
+        counts = np.cumsum(counts)
     for j, i in enumerate(idx):
         hj, wj = int(h[j]), int(w[j])
-        fine = parity[base[j] : base[j] + size[j]].reshape(hj * S, wj * S + 1)[:, : wj * S]
-        alpha = fine.reshape(hj, S, wj, S).sum(axis=(1, 3), dtype=np.float32) / np.float32(S * S)
-        out[i] = (int(r0[i]), int(c0[i]), alpha)
+        out[i] = (int(r0[i]), int(c0[i]), counts[base[j] : base[j] + size[j]].reshape(hj, wj + 2)[:, :wj])
     return out
 
 
@@ -190,12 +206,15 @@ class InkAccumulator:
             keep = np.power(keep, np.float32(exposure), dtype=np.float32)
         self._paper[r0 : r0 + h, c0 : c0 + w] *= keep
 
-    def add_many(self, polys_mm: np.ndarray, exposures: np.ndarray | None = None, max_cells: int = 1 << 18) -> None:
+    def add_many(self, polys_mm: np.ndarray, exposures: np.ndarray | None = None, max_cells: int = 1 << 16) -> None:
         """Deposit N footprint polygons (N, M, 2) in mm, gate 1, with ``exposures`` (N,) >= 0
         (default 1): the same image, bit for bit, as N calls of :meth:`add` in order.
 
-        The scanline crossings of a chunk of polygons are found in one pass over all their
-        edges (:func:`_coverage_many`); only the box sum and the product stay per polygon.
+        The sample counts of a chunk of polygons (about ``max_cells`` pixels of their boxes)
+        come from one pass over all their edges' crossings (:func:`_counts_many`); a pixel's
+        factor (1 - count / S^2) ** e_t takes one of S^2 + 1 values per exposure, computed with
+        :meth:`add`'s float32 expressions and looked up, so only that look-up and the product
+        stay per polygon.
         """
         polys = np.asarray(polys_mm, dtype=np.float64)
         if polys.ndim != 3 or polys.shape[-1] != 2:
@@ -204,22 +223,27 @@ class InkAccumulator:
         e = np.ones(N) if exposures is None else np.asarray(exposures, dtype=np.float64)
         if e.shape != (N,) or not np.all(e >= 0.0):
             raise ValueError(f"exposures must be (N,) = ({N},) values >= 0, got shape {e.shape}")
-        # Chunks of about ``max_cells`` fine cells keep the flat arrays in cache.
+        S2 = self.supersample**2
+        # add()'s keep = 1 - gate * alpha with alpha = count / S^2 (float32), then ** exposure.
+        keep1 = np.float32(1.0) - np.float32(1.0) * (np.arange(S2 + 1, dtype=np.float32) / np.float32(S2))
+        luts: dict[float, np.ndarray] = {1.0: keep1}
         uv = self.canvas.mm_to_px(polys) if N else np.zeros((0, 1, 2))
+        if not np.all(np.isfinite(uv)):
+            raise ValueError("footprint polygon has non-finite vertices")
         span = (np.ceil(uv.max(axis=1)) - np.floor(uv.min(axis=1)) + 1).clip(1, self.canvas.px + 1) if N else np.zeros((0, 2))
-        cells = np.nan_to_num(span[:, 0] * span[:, 1]) * self.supersample**2
+        cells = span[:, 1] * (span[:, 0] + 2)  # pixels of each box's count rows (w + 2 wide)
         a = 0
         while a < N:
             b = a + 1 + int(np.searchsorted(np.cumsum(cells[a + 1 :]), max_cells - cells[a], side="right"))
             b = min(b, N)
-            for (r0, c0, alpha), ex in zip(_coverage_many(polys[a:b], self.canvas, self.supersample), e[a:b]):
-                if alpha is None:
+            for (r0, c0, count), ex in zip(_counts_many(uv[a:b], self.canvas.px, self.supersample), e[a:b]):
+                if count is None:
                     continue
-                h, w = alpha.shape
-                keep = np.float32(1.0) - np.float32(1.0) * alpha
-                if ex != 1.0:
-                    keep = np.power(keep, np.float32(ex), dtype=np.float32)
-                self._paper[r0 : r0 + h, c0 : c0 + w] *= keep
+                lut = luts.get(float(ex))
+                if lut is None:
+                    lut = luts[float(ex)] = np.power(keep1, np.float32(ex), dtype=np.float32)
+                h, w = count.shape
+                self._paper[r0 : r0 + h, c0 : c0 + w] *= lut[count.astype(np.intp)]
             a = b
 
     def image(self) -> np.ndarray:
