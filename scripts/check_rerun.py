@@ -57,8 +57,8 @@ def rerun_line(rows: list[dict[str, Any]], n: int, roots: dict[str, str], work: 
     if proto == "forward":
         from callibench.eval.table1 import make_models, run_table1
 
-        repo = Path(__file__).resolve().parents[1]
-        models = make_models(repo / "callibench/assets/surrogate/small", seed=r0["seed"], names=[r0["method"]])
+        # Each surrogate line with its own committed checkpoint (table1.SURROGATE_CHECKPOINTS).
+        models = make_models(None, seed=r0["seed"], names=[r0["method"]])
         res = run_table1(data, models, work, split=r0["split"], seed=r0["seed"], limit=n, log=lambda m: None)
         return res["rows"][r0["method"]]
     source = load_split(r0["split"], data)

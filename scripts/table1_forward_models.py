@@ -8,8 +8,15 @@ prints the table, the surrogate's drops against its teacher and its ink IoU / cl
 the particle simulator's; ``--summary`` also writes those numbers as JSON.
 
     .venv/bin/python scripts/table1_forward_models.py --data ROOT [--split collected]
-        [--checkpoint callibench/assets/surrogate/small] [--out leaderboard/results] [--limit N] [--shard i/n]
-        [--workers N]
+        [--models centerline,particle,surrogate] [--checkpoint DIR] [--out leaderboard/results] [--limit N]
+        [--shard i/n] [--workers N]
+
+One surrogate line per committed checkpoint (``callibench.eval.table1.SURROGATE_CHECKPOINTS``):
+``surrogate`` (``assets/surrogate/small``, the checkpoint CalliMaster was trained through),
+``surrogate-small`` (``assets/surrogate/small-v2``, retrained on the v2 1,000-character root),
+``surrogate-paper`` (the paper config, where trained). E.g. the ``surrogate-small`` line with its
+pairs against the teacher: ``--models particle,surrogate-small``. ``--checkpoint`` replaces the
+default folder of every surrogate line named in ``--models``.
 """
 
 from __future__ import annotations
@@ -28,9 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=None, help="dataset root (default: the built-in data root)")
     ap.add_argument("--split", default="collected")
-    ap.add_argument("--checkpoint", type=Path, default=REPO / "callibench/assets/surrogate/small")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="surrogate checkpoint folder of the surrogate line(s) in --models (default: each line's own "
+                    "committed folder, callibench.eval.table1.SURROGATE_CHECKPOINTS)")
     ap.add_argument("--out", type=Path, default=REPO / "leaderboard/results", help="folder of the result rows")
-    ap.add_argument("--models", default="centerline,particle,surrogate", help="comma-separated forward models")
+    ap.add_argument("--models", default="centerline,particle,surrogate",
+                    help="comma-separated forward models (centerline, particle, surrogate, surrogate-small, surrogate-paper)")
     ap.add_argument("--seed", type=int, default=0, help="particle simulator seed")
     ap.add_argument("--limit", type=int, default=None, help="first N samples of the split only")
     ap.add_argument("--shard", default="0/1", help="i/n: every n-th sample starting at i, into its own files "
@@ -61,7 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     from callibench.metrics import METRICS
 
     root = args.data if args.data is not None else default_data_root()
-    models = make_models(args.checkpoint, seed=args.seed, names=[m.strip() for m in args.models.split(",") if m.strip()])
+    try:
+        models = make_models(args.checkpoint, seed=args.seed, names=[m.strip() for m in args.models.split(",") if m.strip()])
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if "enc" not in METRICS:
         print("note: no 'enc' metric is registered in callibench.metrics; Table I has no Enc column", file=sys.stderr)
     res = run_table1(root, models, args.out, split=args.split, seed=args.seed, limit=args.limit, shard=shard,
@@ -75,11 +89,11 @@ def main(argv: list[str] | None = None) -> int:
                  "command": "scripts/table1_forward_models.py " + " ".join(a if not Path(a).is_absolute() else "PATH"
                                                                            for a in (argv if argv is not None else sys.argv[1:]))})
     if summ["miou_drop"] is not None:
-        print(f"surrogate vs particle simulator, both against the scans: mIoU drop {summ['miou_drop']:+.4f}, "
+        print(f"{summ['surrogate']} vs particle simulator, both against the scans: mIoU drop {summ['miou_drop']:+.4f}, "
               f"clDice drop {summ['cldice_drop']:+.4f} (paper: 0.0054 / 0.0095)")
     if summ["sur_vs_particle"] is not None:
         sp = summ["sur_vs_particle"]
-        print(f"surrogate ink vs particle ink on the same trajectories: IoU {sp['iou']:.4f}, clDice {sp['cldice']:.4f} "
+        print(f"{summ['surrogate']} ink vs particle ink on the same trajectories: IoU {sp['iou']:.4f}, clDice {sp['cldice']:.4f} "
               f"(n={sp['n']})")
     if args.summary is not None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,13 @@ each compared with the scans.
   driven exactly as protocol /s drives a 6-DoF prediction (:func:`callibench.protocols.render`:
   240 Hz with substeps), so that ``oracle`` under /s reproduces this row.
 * ``surrogate``: the neural contact surrogate S_psi + the differentiable soft renderer
-  (:func:`callibench.forward.raster.render_states`, default settings).
+  (:func:`callibench.forward.raster.render_states`, default settings), one line per committed
+  checkpoint (:data:`SURROGATE_CHECKPOINTS`): ``surrogate`` is the checkpoint CalliMaster's
+  Stage III/V were trained through (``assets/surrogate/small``, 110 trajectories of the
+  200-character root), ``surrogate-small`` the small config retrained on the v2 1,000-character
+  root (``assets/surrogate/small-v2``), ``surrogate-paper`` the paper config (6 blocks, width
+  192) where one is trained. A ``surrogate-<config>`` line refuses a checkpoint of another
+  config, and its rows record the checkpoint hash, so lines never mix.
 
 Particle and surrogate see the same input: the trajectory resampled uniformly in time to the
 surrogate's rate (120 Hz for the committed checkpoint; CalliTraj-synth is recorded at
@@ -46,11 +52,17 @@ __all__ = [
     "depth_to_width",
     "trajectory_centerline",
     "make_models",
+    "SURROGATE_CHECKPOINTS",
+    "is_surrogate",
     "TABLE1_STAGES",
     "run_table1",
 ]
 
-FORWARD_MODELS: tuple[str, ...] = ("centerline", "particle", "surrogate")
+FORWARD_MODELS: tuple[str, ...] = ("centerline", "particle", "surrogate", "surrogate-small", "surrogate-paper")
+_ASSETS = Path(__file__).resolve().parents[1] / "assets" / "surrogate"
+# The default checkpoint folder of each surrogate line of Table I.
+SURROGATE_CHECKPOINTS: dict[str, Path] = {"surrogate": _ASSETS / "small", "surrogate-small": _ASSETS / "small-v2",
+                                          "surrogate-paper": _ASSETS / "paper-v2"}
 TABLE1_VERSION = "1"
 
 
@@ -169,15 +181,25 @@ def trajectory_centerline(traj: Trajectory, width_of_depth: Callable[[np.ndarray
     return Centerline(strokes, widths)
 
 
-def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] = FORWARD_MODELS,
+def is_surrogate(name: str) -> bool:
+    """True for a surrogate line's model name (``surrogate`` or ``surrogate-<config>``)."""
+    return name == "surrogate" or name.startswith("surrogate-")
+
+
+def make_models(checkpoint: str | Path | None, *, seed: int = 0, names: Sequence[str] = ("centerline", "particle", "surrogate"),
                 calibration: str = "sim") -> list[ForwardModel]:
     """The Table I forward models.
 
     Args:
-        checkpoint: surrogate checkpoint folder (``model.safetensors`` + ``config.json``).
+        checkpoint: surrogate checkpoint folder (``model.safetensors`` + ``config.json``) of every
+            surrogate model in ``names``; None: each its :data:`SURROGATE_CHECKPOINTS` folder.
         seed: the particle simulator's seed (its bristle-root sampling).
         names: which of :data:`FORWARD_MODELS` to build, in this order.
         calibration: the width-depth map name of the centerline model.
+
+    Raises:
+        ValueError: an unknown name, or a ``surrogate-<config>`` name given a checkpoint of
+            another config (the field and both values named).
 
     Returns:
         The models, each with its protocol settings and version.
@@ -195,11 +217,17 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
     params = BrushParams()
     sim_v = simulator_version()
     models: list[ForwardModel] = []
-    need_sur = "surrogate" in names
-    model = cfg = None
-    if need_sur:
-        model, cfg = load_checkpoint(checkpoint)
-    rate = float(model.config.rate_hz) if model is not None else 120.0
+    loaded: dict[str, tuple[Path, Any, dict[str, Any]]] = {}
+    for n in names:
+        if is_surrogate(n):
+            ck_dir = Path(checkpoint) if checkpoint is not None else SURROGATE_CHECKPOINTS[n]
+            m, c = load_checkpoint(ck_dir)
+            want = n.split("-", 1)[1] if "-" in n else None
+            got = c.get("model", {}).get("name")
+            if want is not None and got != want:
+                raise ValueError(f"{ck_dir}/config.json: model.name is {got!r}, but the forward model {n!r} is the "
+                                 f"{want!r} config; pass a {want} checkpoint, or name the line surrogate-{got}")
+            loaded[n] = (ck_dir, m, c)
     for n in names:
         if n == "centerline":
             cal = width_map(calibration)
@@ -227,18 +255,19 @@ def make_models(checkpoint: str | Path, *, seed: int = 0, names: Sequence[str] =
             models.append(ForwardModel("particle", f"{TABLE1_VERSION}+sim.{sim_v}", prot, render_sim,
                                        recipe=(str(checkpoint), int(seed), n, calibration)))
         else:
-            assert model is not None and cfg is not None
-            ck = file_sha256(Path(checkpoint) / "model.safetensors")[:16]
+            ck_dir, model, cfg = loaded[n]
+            rate = float(model.config.rate_hz)
+            ck = file_sha256(ck_dir / "model.safetensors")[:16]
 
-            def render_sur(traj: Trajectory, canvas: Canvas) -> np.ndarray:
+            def render_sur(traj: Trajectory, canvas: Canvas, model: Any = model, rate: float = rate) -> np.ndarray:
                 tr = traj.resample_time(rate)
                 return surrogate_ink(model, tr.pos, tr.quat, canvas)
 
-            prot = ForwardProtocol("surrogate", rate, {"checkpoint_hash": ck, "config": cfg.get("model", {}).get("name"),
-                                                       "teacher_simulator_version": cfg.get("simulator_version"),
-                                                       "renderer": "soft-sdf eps=0.25px tau_c=0.05"}, params)
-            models.append(ForwardModel("surrogate", f"{TABLE1_VERSION}+ck.{ck}", prot, render_sur,
-                                       recipe=(str(checkpoint), int(seed), n, calibration)))
+            prot = ForwardProtocol(n, rate, {"checkpoint_hash": ck, "config": cfg.get("model", {}).get("name"),
+                                             "teacher_simulator_version": cfg.get("simulator_version"),
+                                             "renderer": "soft-sdf eps=0.25px tau_c=0.05"}, params)
+            models.append(ForwardModel(n, f"{TABLE1_VERSION}+ck.{ck}", prot, render_sur,
+                                       recipe=(str(ck_dir), int(seed), n, calibration)))
     return models
 
 
@@ -301,7 +330,8 @@ def run_table1(
     worker loads its samples itself, once per model).
 
     Returns {"rows": {model: [rows of this run]}, "pairs": per-sample IoU and clDice of the
-    surrogate's saved ink against the particle simulator's (samples where both have one),
+    surrogate's saved ink against the particle simulator's (samples where both have one; the
+    first surrogate model of ``models``, named in "surrogate"),
     "dataset", "split", "n": samples, "files": {model: path}}.
     """
     from contextlib import ExitStack
@@ -359,6 +389,7 @@ def run_table1(
                 append_row(files[m.name], run_sample(ctxs[m.name], sid, sample))
             log(f"[{k + 1}/{len(ids)}] {sid} ({time.perf_counter() - t_start:.0f} s)")
     rows = {m.name: [r for r in read_rows(files[m.name]) if line_key(r) == line_key(ctxs[m.name].base)] for m in models}
-    pairs = surrogate_particle_pairs(rows, out_dir, ids)
-    return {"rows": rows, "pairs": pairs, "dataset": source.dataset, "split": source.split, "n": len(ids),
-            "files": {k: str(v) for k, v in files.items()}}
+    sur = next((m.name for m in models if is_surrogate(m.name)), "surrogate")
+    pairs = surrogate_particle_pairs(rows, out_dir, ids, surrogate=sur)
+    return {"rows": rows, "pairs": pairs, "surrogate": sur, "dataset": source.dataset, "split": source.split,
+            "n": len(ids), "files": {k: str(v) for k, v in files.items()}}
