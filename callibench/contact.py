@@ -182,8 +182,9 @@ def canonicalize_contours(contours: list[np.ndarray] | tuple[np.ndarray, ...], n
     rev = (area < 0)[cid]
     pts = pts[np.where(rev, start[cid] + m[cid] - 1 - local, start[cid] + local)]
     q = pts[nxt]
-    # 2. Perimeter centroid.
-    seg = np.sqrt(np.sum((q - pts) ** 2, axis=-1))
+    # 2. Perimeter centroid (|q - p| as sqrt(dx dx + dy dy): the same sum as over the length-2 axis).
+    dqp = q - pts
+    seg = np.sqrt(dqp[:, 0] * dqp[:, 0] + dqp[:, 1] * dqp[:, 1])
     total = np.add.reduceat(seg, start)
     wsum = np.stack([np.add.reduceat((pts[:, c] + q[:, c]) * 0.5 * seg, start) for c in range(2)], axis=-1)
     mean = np.stack([np.add.reduceat(pts[:, c], start) for c in range(2)], axis=-1) / m[:, None]
@@ -219,8 +220,10 @@ def canonicalize_contours(contours: list[np.ndarray] | tuple[np.ndarray, ...], n
     ends = (r == 0) | (r == m2[cid2] - 1)
     ring[ends] = first[cid2[ends]]
     # 5. Equal arc length resampling (np.interp's arithmetic, one search over all contours).
-    step = np.sqrt(np.sum(np.diff(ring, axis=0) ** 2, axis=-1))
-    step = np.concatenate([[0.0], step])
+    dr = ring[1:] - ring[:-1]
+    step = np.empty(len(ring))
+    step[0] = 0.0
+    np.sqrt(dr[:, 0] * dr[:, 0] + dr[:, 1] * dr[:, 1], out=step[1:])
     step[s2] = 0.0  # no step into a contour's first point
     # Each contour's own running sum (a padded row each, summed in the order np.cumsum of one
     # contour would use), not one running sum over all contours.
@@ -242,7 +245,8 @@ def canonicalize_contours(contours: list[np.ndarray] | tuple[np.ndarray, ...], n
     same = kcid[np.minimum(j + 1, len(ks) - 1)] == kcid[j]
     live = (same & (x1 > x0))[..., None]
     y0, y1 = kc[j], kc[np.minimum(j + 1, len(ks) - 1)]
-    slope = np.where(live, (y1 - y0) / np.where(live, (x1 - x0)[..., None], 1.0), 0.0)
+    slope = (y1 - y0) / np.where(live[..., 0], x1 - x0, 1.0)[..., None]
+    slope[~live[..., 0]] = 0.0
     out = slope * (target - x0)[..., None] + y0
     out[per <= 0.0] = pts[start[per <= 0.0]][:, None, :]
     # 6. Roll so that point 0 has the smallest |polar angle| about the mean of the n points.

@@ -306,8 +306,10 @@ def _run_particles(
     next_win = 1
     c0, lv0 = F, 0
     Rrest_key: np.ndarray | None = None
+    Rrest = np.empty_like(x)  # R_t rest of the frame's rotation Rrest_key, columns Rrest_from..
+    Rrest_from = 0
+    rest_cols: dict[int, np.ndarray] = {}  # rest[:, c:] contiguous, per first column c
     upper_lv = np.zeros(T, dtype=np.int64)  # levels run in closed form per frame (0: none)
-    Rrest = tgt
 
     def close_window(i_last: int) -> None:
         """Write the window's upper levels of frames t0 + i_last (x) and the one before (x_prev)."""
@@ -367,10 +369,14 @@ def _run_particles(
         Rt = Rf[:, t]  # (B, 3, 3)
         pt = pf[:, t]  # (B, 3)
         # Targets of eq. (1): p_t + R_t rest_k.
-        # R_t rest is kept while the rotation repeats (the /s protocol's brush never turns).
-        if Rrest_key is None or not np.array_equal(Rt, Rrest_key):
-            Rrest_key = Rt.copy()
-            Rrest = np.matmul(Rt, rest)
+        # R_t rest is kept while the rotation repeats (the /s protocol's brush never turns), and
+        # inside a window only for the integrated columns c0.. (a turning brush's frames).
+        need = 0 if win is None else c0
+        if Rrest_key is None or need < Rrest_from or not np.array_equal(Rt, Rrest_key):
+            Rrest_key, Rrest_from = Rt.copy(), need
+            if need not in rest_cols:
+                rest_cols[need] = np.ascontiguousarray(rest[:, need:])
+            np.matmul(Rt, rest_cols[need], out=Rrest[:, :, need:])
         if win is None:
             np.add(Rrest, pt[:, :, None], out=tgt)
         else:
