@@ -26,6 +26,9 @@ Layouts (:func:`build_tables`):
 * Table IV, robot execution: protocol ``"robot"``: the ink metrics of what the arm executed
   and ``row["robot"]``'s ``pos_err_mean_mm``, ``pos_err_max_mm``, ``ori_err_mean_deg``,
   ``reachability``, ``limit_violations``; ``arm`` and ``control_rate_hz`` label the line.
+* Table V, ablations: the /s lines on ``collected`` of the methods in :data:`TABLE_V_METHODS`
+  (CalliMaster and its variants with one ingredient removed) with mIoU, clDice, PSNR, Enc and
+  boundary-F; built only where a variant has a line beside the full method.
 * All metrics: every /m and /s line of each (dataset, split), every metric with a value.
 
 Arrows give the direction (↑ higher is better, ↓ lower), the best method value of each
@@ -65,6 +68,7 @@ __all__ = [
     "Table",
     "ROBOT_FIELDS",
     "ROBOT_LABEL_FIELDS",
+    "TABLE_V_METHODS",
     "bootstrap_ci",
     "load_result_rows",
     "result_files",
@@ -84,6 +88,9 @@ __all__ = [
 FONT_SPLITS = ("regular", "running", "cursive", "clerical")
 INK_COLUMNS = ("cldice", "psnr", "enc")
 TRAJ_COLUMNS = ("xyz_cosine", "rmse", "frechet", "orientation_mae")
+# Table V (the paper's ablations, issue 19): the full method first, then one ingredient removed each.
+TABLE_V_METHODS: tuple[str, ...] = ("callimaster", "callimaster-nopt", "callimaster-nomi", "callimaster-no6dof")
+TABLE_V_COLUMNS = ("iou", "cldice", "psnr", "enc", "boundary_f")
 # Numeric fields of row["robot"] (Table IV): unit, higher is better, digits.
 ROBOT_FIELDS: dict[str, tuple[str, bool, int]] = {
     "pos_err_mean_mm": ("mm", False, 2),
@@ -359,7 +366,7 @@ def _per_split_tables(name: str, title: str, gs: Sequence[GroupSummary], cols_of
 
 
 def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
-    """The paper's layouts from a summary (see the module docstring), in order I, II, III, IV, all metrics."""
+    """The paper's layouts from a summary (see the module docstring), in order I, II, III, IV, V, all metrics."""
     from .metrics import METRICS, paper_metrics_of_kind
 
     fwd = [g for g in summary if g.family == "forward"]
@@ -392,6 +399,14 @@ def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
         "IV", "Table IV. Robot execution", robot,
         lambda ls: _present(ls, paper_metrics_of_kind("image"))
         + [_robot_column(f) for f in ROBOT_FIELDS if any(f"robot.{f}" in g.stats for g in ls)])
+    ablations = [g for g in ink if g.split == "collected" and g.protocol == "s" and g.method in TABLE_V_METHODS]
+    by_split: dict[tuple[str, str], list[GroupSummary]] = {}
+    for g in ablations:
+        by_split.setdefault((g.dataset, g.split), []).append(g)
+    # Only where a variant stands beside something to compare it with (the full method or another variant).
+    ablations = [g for ls in by_split.values() if len({x.method for x in ls}) > 1 for g in ls]
+    tables += _per_split_tables("V", "Table V. Ablations of CalliMaster (/s)", ablations,
+                                lambda ls: _present(ls, TABLE_V_COLUMNS))
     # Never empty: a line whose every sample failed still shows its counts.
     tables += _per_split_tables("all", "All metrics", ink, lambda ls: _present(ls, METRICS) or [
         _metric_column(m) for m in METRICS if METRICS[m].kind == "image"])

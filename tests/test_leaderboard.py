@@ -123,3 +123,25 @@ def test_demo_data_is_not_called_callitraj_synth():
         r["dataset"] = "fonts"
     md = render_tables(summarize(rows, n_boot=50), "md")
     assert "synthetic set (synthetic; dataset fonts)" in md and "CalliTraj-synth" not in md
+
+
+def test_table_five_holds_callimaster_and_its_ablations_on_collected_only():
+    def line(method, split="collected", protocol="s", iou=0.5):
+        out = []
+        for i in range(3):
+            r = _row(f"{split}{i}", method=method, protocol=protocol, iou=iou + 0.01 * i)
+            r["split"] = split
+            r["metrics"].update(cldice=0.8, psnr=20.0, boundary_f=0.3)
+            out.append(r)
+        return out
+
+    only_full = line("callimaster") + line("skeleton")
+    assert "### Table V" not in render_tables(summarize(only_full, n_boot=100), "md")  # nothing to compare with
+    rows = only_full + line("callimaster-nomi", iou=0.2) + line("callimaster-nomi", split="regular")
+    rows += line("callimaster-nopt", protocol="m")  # /m is not Table V
+    md = render_tables(summarize(rows, n_boot=100), "md")
+    t5 = md[md.index("### Table V."):md.index("### All metrics")]
+    assert "| callimaster/s | 3 (0) |" in t5 and "| callimaster-nomi/s | 3 (0) |" in t5
+    assert "skeleton" not in t5 and "callimaster-nopt" not in t5 and "regular" not in t5
+    assert "mIoU ↑" in t5 and "boundary" in t5.lower()
+    assert "**0.5100 [" in t5  # the full method's mean IoU (0.50, 0.51, 0.52) is the best, bold
