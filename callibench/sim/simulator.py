@@ -31,6 +31,7 @@ from ..canvas import DEFAULT_CANVAS, Canvas
 from ..contact import N_POINTS, ContactStates, encode_canonical
 from ..geometry import quat_to_matrix
 from ..trajectory import UNIT_QUAT_TOL, Trajectory
+from . import kernels
 from .air import AIR_RELAX_TOL_MM, AirModel, UpperLevels
 from .brush import BrushGeometry, make_brush
 from .ink import InkAccumulator, frame_exposure
@@ -286,6 +287,9 @@ def _run_particles(
     if air is not None and not air.enabled:
         air = None
 
+    use_kernels = kernels.AVAILABLE
+    zmin_k = np.empty((B, P), dtype=f32)  # the compiled integration's lowest height per level
+    nlow_k = np.zeros((B, P), dtype=np.int64)  # and its count of particles within eps
     x = np.empty((B, 3, M), dtype=f32)
     x_prev = np.empty_like(x)
     tmp = np.empty_like(x)
@@ -377,37 +381,45 @@ def _run_particles(
             if need not in rest_cols:
                 rest_cols[need] = np.ascontiguousarray(rest[:, need:])
             np.matmul(Rt, rest_cols[need], out=Rrest[:, :, need:])
-        if win is None:
-            np.add(Rrest, pt[:, :, None], out=tgt)
-        else:
-            np.add(Rrest[:, :, c0:], pt[:, :, None], out=tgt[:, :, c0:])
-        if t == 0:
-            x[...] = tgt
-            x_prev[...] = tgt
-        else:
-            # 1. Explicit integration of the free particles: x_hat = x + damping (x - x_prev).
-            tf = tmp[:, :, c0:]
-            np.subtract(x[:, :, c0:], x_prev[:, :, c0:], out=tf)
+        fused = use_kernels and t > 0
+        if fused:
+            # Steps 1-3 and each level's lowest height / count within eps in one compiled sweep.
+            kernels.integrate(x, x_prev, Rrest, pt, gain_free, damping, c0, F, win is None, lv0, Nh, eps,
+                              zmin_k, nlow_k)
             x, x_prev = x_prev, x
-            xf = x[:, :, c0:]
-            np.multiply(tf, damping, out=xf)
-            xf += x_prev[:, :, c0:]
-            # 3. Alignment projection, eq. (3): x_hat + s_k (p_tgt - x_hat).
-            np.subtract(tgt[:, :, c0:], xf, out=tf)
-            tf *= gain_free[c0 - F:]
-            xf += tf
-            # 2. Root placement: the kinematic particles follow the handle rigidly.
+        else:
             if win is None:
-                x[:, :, :F] = tgt[:, :, :F]
+                np.add(Rrest, pt[:, :, None], out=tgt)
+            else:
+                np.add(Rrest[:, :, c0:], pt[:, :, None], out=tgt[:, :, c0:])
+            if t == 0:
+                x[...] = tgt
+                x_prev[...] = tgt
+            else:
+                # 1. Explicit integration of the free particles: x_hat = x + damping (x - x_prev).
+                tf = tmp[:, :, c0:]
+                np.subtract(x[:, :, c0:], x_prev[:, :, c0:], out=tf)
+                x, x_prev = x_prev, x
+                xf = x[:, :, c0:]
+                np.multiply(tf, damping, out=xf)
+                xf += x_prev[:, :, c0:]
+                # 3. Alignment projection, eq. (3): x_hat + s_k (p_tgt - x_hat).
+                np.subtract(tgt[:, :, c0:], xf, out=tf)
+                tf *= gain_free[c0 - F:]
+                xf += tf
+                # 2. Root placement: the kinematic particles follow the handle rigidly.
+                if win is None:
+                    x[:, :, :F] = tgt[:, :, :F]
         xl = x.reshape(B, 3, P, Nh)
         zl = xl[:, 2]  # (B, P, Nh)
-        zmin = zl[:, lv0:].min(axis=-1)  # (B, P - lv0), before contact handling
+        zmin = zmin_k[:, lv0:] if fused else zl[:, lv0:].min(axis=-1)  # (B, P - lv0), before contact handling
         lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P - lv0,) over the batch
         low_lv = lowest <= eps
         # chi_t before contact handling drives w_t and the spreading (eq. 2).
         k_low = lv0 + int(low_lv.argmax()) if low_lv.size and (low_lv[-1] or low_lv.any()) else P
         if k_low < P:
-            chi_pred = np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2)) / M
+            n_pred = nlow_k[:, k_low:].sum(axis=1) if fused else np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2))
+            chi_pred = n_pred / M
         else:
             chi_pred = zeros_B
 
@@ -446,16 +458,29 @@ def _run_particles(
                 zl[:, k0:][pk] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
+        kz = P
         if k_low < P:  # below the paper implies within eps of it
             below = lowest < 0.0
             if below.any():
                 kz = lv0 + int(below.argmax())
-                np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
+                if not use_kernels:
+                    np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
 
         # Contact bookkeeping over the levels that reach the paper: within eps before the
         # fold, or penetrating (put on the paper by it).
         kc = min(k_low, k0)
-        if kc < P:
+        if kc < P and use_kernels:
+            # z >= 0, the contact set, friction and the contact xy in one compiled sweep each.
+            fric = t > 0 and was_from < P
+            counts = np.empty(B, dtype=np.int64)
+            for b in range(B):
+                xy = kernels.contact_pass(x[b], x_prev[b], was[b], kz, kc, was_from, fric, eps, keep, Nh)
+                counts[b] = xy.shape[1]
+                contact_xy[b].append(xy.T if counts[b] else empty)
+            was_from = kc
+            chi[:, t] = counts / M
+            touched = True
+        elif kc < P:
             now = zl[:, kc:] <= eps  # (B, P - kc, Nh)
             # Friction: particles in contact now and in the previous frame keep only
             # (1 - friction) of their tangential displacement.

@@ -1,0 +1,144 @@
+"""Compiled per-frame passes of the fast particle loop (optional: numba).
+
+Two passes of :func:`callibench.sim.simulator._run_particles` touch every integrated particle
+once per frame with a handful of float32 operations each; in numpy each operation is its own
+call and its own sweep over the arrays. Compiled with numba (``pip install callibench[fast]``)
+they are one sweep each, with the same float32 operations in the same order element by element
+(no fast-math, so no fused multiply-adds or reassociation), so the simulator gives the same bits
+with or without them (``tests/test_sim_kernels.py``):
+
+* :func:`integrate`: the targets p_t + R_t rest_k, the explicit integration and the alignment
+  projection (eq. 3) of the free columns, the rigid root placement, and per level the lowest
+  height and the count of particles within the contact tolerance;
+* :func:`contact_pass`: the paper constraint z >= 0, the contact set, friction and the contact
+  particles' xy of one trajectory.
+
+Without numba (or with ``CALLIBENCH_NUMBA=0``) :data:`AVAILABLE` is False and the simulator
+runs its numpy path. The first call compiles (a few seconds), cached beside this module.
+
+Arrays are the simulator's level-major state: (B, 3, N_p * N_h) float32, particle k of
+bristle n at column k * N_h + n; heights in mm.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+__all__ = ["AVAILABLE", "integrate", "contact_pass"]
+
+try:  # pragma: no cover - depends on the environment
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+#: True when numba is importable and not disabled by ``CALLIBENCH_NUMBA=0``.
+AVAILABLE = numba is not None and os.environ.get("CALLIBENCH_NUMBA", "1") != "0"
+
+
+def _integrate(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low):  # pragma: no cover
+    B, _, M = cur.shape
+    P = M // Nh
+    g = gain_free[c0 - F :]
+    for b in range(B):
+        for c in range(3):
+            pc = p[b, c]
+            xc, xn, rr = cur[b, c, c0:], new[b, c, c0:], rrest[b, c, c0:]
+            for j in range(M - c0):
+                tg = rr[j] + pc
+                d = xc[j] - xn[j]  # new holds x_prev until written
+                xh = d * damping
+                xh = xh + xc[j]
+                e = tg - xh
+                e = e * g[j]
+                xn[j] = xh + e
+            if place_roots:
+                xr, rr0 = new[b, c, :F], rrest[b, c, :F]
+                for j in range(F):
+                    xr[j] = rr0[j] + pc
+        for k in range(lv0, P):
+            z = new[b, 2, k * Nh : (k + 1) * Nh]
+            lo = z[0]
+            cnt = 0
+            for m in range(Nh):
+                if z[m] < lo:
+                    lo = z[m]
+                if z[m] <= eps:
+                    cnt += 1
+            zmin[b, k] = lo
+            n_low[b, k] = cnt
+
+
+def _contact_pass(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh):  # pragma: no cover
+    M = x.shape[1]
+    P = M // Nh
+    z = x[2]
+    for i in range(kz * Nh, M):
+        if z[i] < 0.0:
+            z[i] = 0.0
+    for k in range(min(was_from, kc), kc):
+        for m in range(Nh):
+            was[k, m] = False
+    n = 0
+    for k in range(kc, P):
+        o = k * Nh
+        w = was[k]
+        for m in range(Nh):
+            i = o + m
+            now = z[i] <= eps
+            if now:
+                n += 1
+                if friction and w[m]:
+                    for c in range(2):
+                        d = x[c, i] - xp[c, i]
+                        d = keep * d
+                        x[c, i] = xp[c, i] + d
+            w[m] = now
+    out = np.empty((2, n), dtype=np.float32)
+    j = 0
+    for i in range(kc * Nh, M):
+        if z[i] <= eps:
+            out[0, j] = x[0, i]
+            out[1, j] = x[1, i]
+            j += 1
+    return out
+
+
+if AVAILABLE:  # pragma: no cover - exercised where numba is installed
+    _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+    _integrate_c = _jit(_integrate)
+    _contact_pass_c = _jit(_contact_pass)
+else:  # pragma: no cover
+    _integrate_c = _contact_pass_c = None
+
+
+def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
+              damping: np.float32, c0: int, F: int, place_roots: bool, lv0: int, Nh: int, eps: np.float32,
+              zmin: np.ndarray, n_low: np.ndarray) -> None:
+    """One frame's free-particle update, in place, for B trajectories.
+
+    cur (B, 3, M) float32: frame t - 1; new (B, 3, M): frame t - 2 on entry, frame t on return
+    (columns c0.., and the root columns [0, F) when ``place_roots``); rrest (B, 3, M): R_t rest_k
+    (columns c0.., and [0, F) when placing roots); p (B, 3) the tip positions; gain_free (M - F,)
+    s_k of the free columns. Per level k in [lv0, N_p): zmin[b, k] (float32 mm) the lowest
+    height and n_low[b, k] (int64) the particles with z <= eps, of the new state.
+
+    x_hat = x + damping (x - x_prev) and x = x_hat + s_k (p_t + R_t rest_k - x_hat), the numpy
+    path's float32 operations in its order.
+    """
+    _integrate_c(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low)
+
+
+def contact_pass(x: np.ndarray, xp: np.ndarray, was: np.ndarray, kz: int, kc: int, was_from: int, friction: bool,
+                 eps: np.float32, keep: np.float32, Nh: int) -> np.ndarray:
+    """The contact step after the fold for one trajectory, in place; returns the contact
+    particles' xy (2, n) float32 (level-major order, as a boolean mask selects them).
+
+    x, xp (3, M) float32: this frame's and the previous frame's particles; was (N_p, N_h) bool:
+    contact in the previous frame (False below level ``was_from``), updated to this frame's over
+    levels [min(was_from, kc), N_p). Levels kz.. are projected to z >= 0; particles of levels
+    kc.. with z <= eps are in contact, and those also in contact before (``friction``: t > 0 and
+    any was) keep ``keep`` = 1 - friction of their xy displacement: xp + keep (x - xp).
+    """
+    return _contact_pass_c(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh)

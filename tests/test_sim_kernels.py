@@ -1,0 +1,78 @@
+"""The compiled per-frame passes (``callibench.sim.kernels``, numba) give the numpy path's bits.
+
+Skipped where numba is not installed; the numpy path is what runs there (and what
+``tests/test_sim_fast.py`` checks against the reference loop in either case).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from callibench.sim import BrushParams, kernels, simulate, simulate_batch
+from callibench.sim.scenes import static_press, straight_stroke
+
+from test_sim_fast import CANVAS, MEDIUM, bent_lift, two_strokes_long_air
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed (or CALLIBENCH_NUMBA=0)")
+
+SCENES = {
+    "straight": lambda: straight_stroke(2.0, n_frames=200, tilt=0.3, tilt_dir=1.0),
+    "deep_tilted": lambda: straight_stroke(5.0, n_frames=160, tilt=0.9, tilt_dir=2.0, roll=0.4),
+    "nearly_parallel": lambda: straight_stroke(1.0, n_frames=120, tilt=np.radians(80.0)),
+    "press": lambda: static_press(3.0, tilt=0.2),
+    "long_air": two_strokes_long_air,
+    "bent_lift": bent_lift,
+}
+
+
+def _same(a, b) -> None:
+    assert a.ink.tobytes() == b.ink.tobytes()
+    assert np.array_equal(a.contours, b.contours, equal_nan=True)
+    assert np.array_equal(a.chi, b.chi) and np.array_equal(a.n_contact, b.n_contact)
+    assert a.final_particles.tobytes() == b.final_particles.tobytes()
+    if a.particles is not None:
+        assert a.particles.tobytes() == b.particles.tobytes()
+
+
+@pytest.mark.parametrize("air", ["cheap", "full"])
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_compiled_passes_give_the_numpy_paths_bits(scene: str, air: str, monkeypatch) -> None:
+    tr = SCENES[scene]()
+    fast = simulate(tr, MEDIUM, CANVAS, seed=3, air=air, record_particles=scene == "bent_lift")
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    slow = simulate(tr, MEDIUM, CANVAS, seed=3, air=air, record_particles=scene == "bent_lift")
+    assert fast.n_contact.max() > 0  # every scene touches the paper
+    _same(fast, slow)
+
+
+def test_compiled_passes_in_a_batch(monkeypatch) -> None:
+    # Trajectories of different lengths and contact histories in one loop (friction, the
+    # previous frame's contact set and the z >= 0 projection per trajectory).
+    trs = [SCENES["deep_tilted"](), SCENES["press"](), SCENES["straight"]()]
+    prm = BrushParams(n_bristles=80, n_particles=24)
+    fast = simulate_batch(trs, prm, CANVAS, seed=1)
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    slow = simulate_batch(trs, prm, CANVAS, seed=1)
+    for a, b in zip(fast, slow):
+        _same(a, b)
+
+
+def test_contact_pass_on_a_hand_made_state() -> None:
+    # Two levels of three bristles: level 1 has one particle below the paper (-> z = 0), one
+    # within eps that was in contact before (friction keeps 1/2 of its xy step) and one above.
+    Nh = 3
+    x = np.zeros((3, 2 * Nh), np.float32)
+    x[2] = [5.0, 5.0, 5.0, -0.2, 0.01, 1.0]
+    x[0, 3:] = [1.0, 2.0, 3.0]
+    x[1, 3:] = [4.0, 6.0, 8.0]
+    xp = np.zeros_like(x)
+    xp[0, 4], xp[1, 4] = 1.0, 2.0
+    was = np.zeros((2, Nh), bool)
+    was[1] = [False, True, True]
+    xy = kernels.contact_pass(x, xp, was, 1, 1, 1, True, np.float32(0.05), np.float32(0.5), Nh)
+    assert x[2, 3] == 0.0 and x[2, 5] == 1.0
+    assert (x[0, 4], x[1, 4]) == (1.5, 4.0)  # 1 + 0.5 (2 - 1), 2 + 0.5 (6 - 2)
+    assert (x[0, 3], x[1, 3]) == (1.0, 4.0)  # not in contact before: no friction
+    assert np.array_equal(xy, np.array([[1.0, 1.5], [4.0, 4.0]], np.float32))
+    assert was.tolist() == [[False, False, False], [True, True, False]]
