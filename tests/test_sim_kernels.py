@@ -76,3 +76,31 @@ def test_contact_pass_on_a_hand_made_state() -> None:
     assert (x[0, 3], x[1, 3]) == (1.0, 4.0)  # not in contact before: no friction
     assert np.array_equal(xy, np.array([[1.0, 1.5], [4.0, 4.0]], np.float32))
     assert was.tolist() == [[False, False, False], [True, True, False]]
+
+
+def test_filter_levels_is_scipys_lfilter_bit_for_bit() -> None:
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(0)
+    n, B, P, nk, d = 40, 2, 7, 2, 0.35
+    T = rng.standard_normal((n, B, 3, 3, P))
+    A1, A2 = rng.standard_normal((B, 3, 3, P)), rng.standard_normal((B, 3, 3, P))
+    gain = np.linspace(1.0, 0.4, P)
+    A = T.copy()
+    kernels.filter_levels(T, A, A1, A2, gain, d, nk)
+    assert np.array_equal(A[..., :nk], T[..., :nk])  # levels below nk untouched
+    for k in range(nk, P):
+        s = gain[k]
+        a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
+        zi = np.stack([-a1 * A1[..., k] - a2 * A2[..., k], -a2 * A1[..., k]])
+        y, _ = lfilter([s], [1.0, a1, a2], T[..., k], axis=0, zi=zi)
+        assert y.tobytes() == np.ascontiguousarray(A[..., k]).tobytes()
+    # and it is the recursion y_i = s x_i - a1 y_{i-1} - a2 y_{i-2} from y_{-1} = A1, y_{-2} = A2
+    k = P - 1
+    s = gain[k]
+    a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
+    y1, y2 = A1[..., k], A2[..., k]
+    for i in range(n):
+        y = s * T[i, ..., k] - a1 * y1 - a2 * y2
+        assert np.allclose(A[i, ..., k], y, rtol=1e-12, atol=1e-12)
+        y1, y2 = y, y1

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import lfilter
 
+from . import kernels
 from .brush import BrushGeometry
 
 __all__ = ["AIR_MARGIN_MM", "AIR_RELAX_TOL_MM", "AIR_SAFETY_MM", "AirModel"]
@@ -117,12 +118,15 @@ class AirModel:
         T = self.targets(t0, t1)
         A = T.copy()  # kinematic levels follow the handle exactly (s = 1)
         d = self.d
-        for k in range(self.nk, self.P):
-            s = self.gain[k]
-            a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
-            # Direct form II transposed state that continues y from y_{-1}, y_{-2}.
-            zi = np.stack([-a1 * A1[..., k] - a2 * A2[..., k], -a2 * A1[..., k]])
-            A[..., k], _ = lfilter([s], [1.0, a1, a2], T[..., k], axis=0, zi=zi)
+        if kernels.AVAILABLE:  # the same filter compiled, with scipy's arithmetic
+            kernels.filter_levels(T, A, np.ascontiguousarray(A1), np.ascontiguousarray(A2), self.gain, d, self.nk)
+        else:
+            for k in range(self.nk, self.P):
+                s = self.gain[k]
+                a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
+                # Direct form II transposed state that continues y from y_{-1}, y_{-2}.
+                zi = np.stack([-a1 * A1[..., k] - a2 * A2[..., k], -a2 * A1[..., k]])
+                A[..., k], _ = lfilter([s], [1.0, a1, a2], T[..., k], axis=0, zi=zi)
         low = A[:, :, 2, 0, :] - np.hypot(A[:, :, 2, 1, :], A[:, :, 2, 2, :]) * self.r_max  # (n, B, P)
         ok = np.all(low > self.z_safe, axis=(1, 2))
         n = int(np.argmin(ok)) if not ok.all() else len(ok)

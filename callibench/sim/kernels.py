@@ -11,7 +11,9 @@ with or without them (``tests/test_sim_kernels.py``):
   projection (eq. 3) of the free columns, the rigid root placement, and per level the lowest
   height and the count of particles within the contact tolerance;
 * :func:`contact_pass`: the paper constraint z >= 0, the contact set, friction and the contact
-  particles' xy of one trajectory.
+  particles' xy of one trajectory;
+* :func:`filter_levels`: the closed-form air's per-level IIR filter of the affine coefficients
+  (:mod:`callibench.sim.air`), scipy's ``lfilter`` arithmetic without a call per level.
 
 Without numba (or with ``CALLIBENCH_NUMBA=0``) :data:`AVAILABLE` is False and the simulator
 runs its numpy path. The first call compiles (a few seconds), cached beside this module.
@@ -26,7 +28,7 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "integrate", "contact_pass"]
+__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
@@ -105,12 +107,32 @@ def _contact_pass(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh):  # pra
     return out
 
 
+def _filter_levels(T, A, A1, A2, gain, d, nk):  # pragma: no cover
+    n, B, _, _, P = T.shape
+    for k in range(nk, P):
+        s = gain[k]
+        a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
+        for b in range(B):
+            for i in range(3):
+                for j in range(3):
+                    z0 = -a1 * A1[b, i, j, k] - a2 * A2[b, i, j, k]
+                    z1 = -a2 * A1[b, i, j, k]
+                    for t in range(n):
+                        x = T[t, b, i, j, k]
+                        y = z0 + s * x
+                        # scipy's direct form II transposed with b = (s, 0, 0), a = (1, a1, a2).
+                        z0 = z1 + x * 0.0 - y * a1
+                        z1 = x * 0.0 - y * a2
+                        A[t, b, i, j, k] = y
+
+
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
     _integrate_c = _jit(_integrate)
     _contact_pass_c = _jit(_contact_pass)
+    _filter_levels_c = _jit(_filter_levels)
 else:  # pragma: no cover
-    _integrate_c = _contact_pass_c = None
+    _integrate_c = _contact_pass_c = _filter_levels_c = None
 
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
@@ -142,3 +164,16 @@ def contact_pass(x: np.ndarray, xp: np.ndarray, was: np.ndarray, kz: int, kc: in
     any was) keep ``keep`` = 1 - friction of their xy displacement: xp + keep (x - xp).
     """
     return _contact_pass_c(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh)
+
+
+def filter_levels(T: np.ndarray, A: np.ndarray, A1: np.ndarray, A2: np.ndarray, gain: np.ndarray, d: float,
+                  nk: int) -> None:
+    """The affine coefficients' recursion of :meth:`callibench.sim.air.AirModel.run`, in place.
+
+    T (n, B, 3, 3, P) float64: the rigid targets' coefficients of n frames; A (same shape):
+    written for levels nk.. with y_i = s T_i + (1 - s)(1 + d) y_{i-1} - (1 - s) d y_{i-2},
+    continuing from A1, A2 (B, 3, 3, P) (frames -1, -2); gain (P,) s_k, d the damping. The
+    arithmetic of ``scipy.signal.lfilter([s], [1, a1, a2], zi=...)`` (direct form II
+    transposed), so the same bits.
+    """
+    _filter_levels_c(T, A, A1, A2, gain, float(d), int(nk))
