@@ -18,8 +18,8 @@ from callibench.baselines.callimaster.ablations import (
     variant_settings,
 )
 from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig, UNorm, prepare_input
-from callibench.baselines.callimaster.method import CallimasterStage4Method
-from callibench.baselines.callimaster.train_char import load_char_settings
+from callibench.baselines.callimaster.method import CONFIG_NAME, CallimasterStage4Method
+from callibench.baselines.callimaster.train_char import load_char_settings, mae_source
 from callibench.canvas import Canvas
 from callibench.trajectory import Centerline, Trajectory
 
@@ -45,14 +45,22 @@ def _bar(px: int = 32) -> np.ndarray:
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_variant_differs_in_one_switch_only(variant):
-    base, var = load_char_settings("small"), variant_settings(variant)
-    assert var["model"]["name"] == f"small-{variant}"
+    base, var = load_char_settings(CONFIG_NAME), variant_settings(variant)
+    assert var["model"]["name"] == f"{CONFIG_NAME}-{variant}"
     diff = {k for k in base["model"] if base["model"][k] != var["model"][k]} - {"name"}
     assert diff == set(VARIANTS[variant])
     for stage in ("unlabeled", "mae", "stage4", "stage5"):  # same budgets
         assert var[stage] == base[stage]
     with pytest.raises(ValueError, match="unknown ablation variant"):
         variant_settings("nothing")
+
+
+@pytest.mark.parametrize("base", ["small", "small-anchored"])
+def test_variants_share_the_base_mae_only_when_their_inputs_are_the_same(base):
+    """no6dof (same encoder inputs) starts Stage IV from the base's MAE; nomi (ink only) trains its own."""
+    assert variant_settings("no6dof", base)["mae_from"] == mae_source(load_char_settings(base))
+    nomi = variant_settings("nomi", base)
+    assert "mae_from" not in nomi and mae_source(nomi) == f"{base}-nomi"
 
 
 def test_nopt_is_the_stage4_model():

@@ -6,7 +6,9 @@ built from the same :class:`~callibench.baselines.callimaster.character.CharConf
 6-DoF / contact / phase / duration heads are removed; per temporal query t three heads give
 
 * ``xy`` (B, T, 2): the point in the cell, as a fraction of the cell side (x right, y up, the
-  paper frame of :class:`callibench.canvas.Canvas`), a linear head initialised at the centre;
+  paper frame of :class:`callibench.canvas.Canvas`): a linear head initialised at the centre, or
+  with ``CharConfig.position = "anchored"`` the trunk's soft-argmax over the detail memory's token
+  grid plus a small offset (:class:`~callibench.baselines.callimaster.character.SoftArgmaxAnchor`);
 * ``width`` (B, T): the local full stroke width, mm, ``softplus`` of a linear head (>= 0);
 * ``pen_logit`` (B, T): pen down (on a stroke) vs up (travelling between strokes).
 
@@ -69,21 +71,21 @@ class BaselinePredictor(nn.Module):
         for name in _HEADS_REMOVED:  # the 6-DoF heads have no use here; their weights are not stored
             delattr(self.trunk, name)
         d = config.d_model
-        self.xy_head = nn.Linear(d, 2)
+        if config.position == "linear":
+            self.xy_head = nn.Linear(d, 2)
         self.width_head = nn.Linear(d, 1)
         self.pen_head = nn.Linear(d, 1)
-        nn.init.normal_(self.xy_head.weight, std=0.01)
-        nn.init.constant_(self.xy_head.bias, 0.5)
+        if config.position == "linear":
+            nn.init.normal_(self.xy_head.weight, std=0.01)
+            nn.init.constant_(self.xy_head.bias, 0.5)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         c, tr = self.config, self.trunk
         if x.ndim != 4 or x.shape[1] != c.in_channels or x.shape[-1] != c.image_px or x.shape[-2] != c.image_px:
             raise ValueError(f"BaselinePredictor: input must be (B, {c.in_channels}, {c.image_px}, {c.image_px}), got {tuple(x.shape)}")
-        st, dt = tr.memories(x)
-        mem = tr.mem_norm(torch.cat([st, dt], dim=1))
-        q = (tr.queries + tr.pe_time).expand(x.shape[0], -1, -1)
-        h = tr.out_norm(tr.decoder(q, mem))
-        return {"xy": self.xy_head(h), "width": Fn.softplus(self.width_head(h)[..., 0]), "pen_logit": self.pen_head(h)[..., 0]}
+        _, h, detail = tr.query_states(x)
+        xy = tr.anchor(h, detail) if c.position == "anchored" else self.xy_head(h)
+        return {"xy": xy, "width": Fn.softplus(self.width_head(h)[..., 0]), "pen_logit": self.pen_head(h)[..., 0]}
 
 
 @dataclass

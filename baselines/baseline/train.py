@@ -183,14 +183,15 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     command = "python -m callibench.baselines.baseline.train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     from callibench.baselines.callimaster.pseudo import build_pseudo_set
-    from callibench.baselines.callimaster.train_char import array_hash, load_char_settings, load_mae_encoder, split_pseudo
+    from callibench.baselines.callimaster.train_char import array_hash, load_char_settings, load_mae_encoder, mae_source, split_pseudo
     from callibench.training import code_version, line_logger
 
     log = line_logger(args.log)
     conf = load_settings(args.config)
     mc = CharConfig.from_dict(conf["model"])
     st = conf["train"]
-    s4 = load_char_settings(conf["callimaster_config"])["stage4"]
+    cm_conf = load_char_settings(conf["callimaster_config"])
+    s4 = cm_conf["stage4"]
     cache = Path(args.pseudo_cache) if args.pseudo_cache else Path.home() / ".cache" / "callibench" / "callimaster"
     t0 = time.time()
     ps = build_pseudo_set(int(s4["n_chars"]), image_px=mc.image_px, g_phi_dir=Path(args.g_phi), seed=args.seed, cache=cache,
@@ -208,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             "targets": "hanzi-writer medians (writing order) and mask widths, default 80 mm canvas",
             "synthetic_label": "font stroke data with a synthetic appearance treatment"}
     log(f"baseline data: {len(chars)} characters ({len(va)} held out), hash {info['hash']}, {time.time() - t0:.0f} s")
-    mae_dir = CALLIMASTER / "weights" / f"char-mae-{conf['callimaster_config']}"
+    mae_dir = CALLIMASTER / "weights" / f"char-mae-{mae_source(cm_conf)}"
     enc = None if args.no_mae else load_mae_encoder(mae_dir, mc)[0]
     res = train_baseline(x, targets, mc, st, Path(args.run_dir) / f"baseline-{args.config}", encoder_state=enc, val_idx=va,
                          seed=args.seed, device=args.device, max_steps=args.max_steps, data_info=info, command=command,

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -67,13 +66,21 @@ VARIANTS: dict[str, dict[str, str]] = {"nomi": {"inputs": "i"}, "no6dof": {"outp
 
 def variant_settings(variant: str, base: str = CONFIG_NAME) -> dict[str, Any]:
     """``train_char``'s settings of config ``base`` with the variant's model switch and the name
-    ``<base>-<variant>`` (everything else, budgets and seeds included, unchanged)."""
-    from .train_char import load_char_settings
+    ``<base>-<variant>`` (everything else, budgets and seeds included, unchanged). ``"mae_from"``
+    names the MAE the variant starts from: ``base``'s (its own ``mae_from`` or ``base``) when the
+    variant keeps the encoder's inputs; when it changes them there is none: the variant's own MAE
+    is trained (``char-mae-<base>-<variant>``)."""
+    from .train_char import load_char_settings, mae_source
 
     if variant not in VARIANTS:
         raise ValueError(f"unknown ablation variant {variant!r}; have {sorted(VARIANTS)}")
     conf = {k: (dict(v) if isinstance(v, dict) else v) for k, v in load_char_settings(base).items()}
+    same_inputs = "inputs" not in VARIANTS[variant]
+    src = mae_source(conf)
     conf["model"] = {**conf["model"], **VARIANTS[variant], "name": f"{base}-{variant}"}
+    conf.pop("mae_from", None)
+    if same_inputs:
+        conf["mae_from"] = src
     return conf
 
 
@@ -184,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m callibench.baselines.callimaster.ablations", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", required=True, choices=sorted(VARIANTS))
+    ap.add_argument("--base", default=CONFIG_NAME, help=f"character config the variant removes one ingredient from (default {CONFIG_NAME}, the registered callimaster's)")
     ap.add_argument("--stage", default="all", choices=["mae", "4", "5", "all"])
     ap.add_argument("--synth-root", default=None, help="CalliTraj-synth root whose train scans join the unlabeled set")
     ap.add_argument("--out", default=str(HERE / "weights"), help="folder of char-{mae,stage4,stage5}-small-<variant>/")
@@ -208,20 +216,16 @@ def main(argv: list[str] | None = None) -> int:
         import callibench
 
         args.surrogate = str(Path(callibench.__file__).resolve().parent / "assets" / "surrogate" / "small")
-    conf = variant_settings(args.variant)
+    conf = variant_settings(args.variant, args.base)
     mc = CharConfig.from_dict(conf["model"])
     log = line_logger(args.log)
     t0 = time.time()
     if args.stage in ("mae", "all"):
-        from .train_char import load_char_settings
-
-        if mc.inputs == load_char_settings(CONFIG_NAME)["model"]["inputs"]:  # MAE never sees the output head: reuse small's
-            src, dst = Path(args.out) / f"char-mae-{CONFIG_NAME}", Path(args.out) / f"char-mae-{mc.name}"
+        if conf.get("mae_from"):  # MAE never sees the output head: Stage IV starts from the base config's MAE
+            src = Path(args.out) / f"char-mae-{conf['mae_from']}"
             if not (src / "model.safetensors").is_file():
-                raise FileNotFoundError(f"{src}: the small MAE encoder is needed first (train_char --stage mae)")
-            if not (dst / "model.safetensors").is_file():
-                shutil.copytree(src, dst, dirs_exist_ok=True)
-            log(f"MAE: {dst} = {src} (same encoder inputs; MAE does not involve the output head)")
+                raise FileNotFoundError(f"{src}: this MAE encoder is needed first (train_char --stage mae)")
+            log(f"MAE: reusing {src} (MAE does not involve the decoder or output heads)")
         else:
             run_mae(args, conf, log)
         log(f"MAE done at {time.time() - t0:.0f} s")

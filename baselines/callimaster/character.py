@@ -22,6 +22,15 @@ normalised units, see :class:`UNorm`), a contact logit, 4 writing-phase logits
 (``PHASES`` of pseudo.py: air, press, write, lift); one head on the pooled structural memory
 predicts the normalised log duration.
 
+Position head (``CharConfig.position``). ``"linear"`` (the default, every checkpoint before
+session 5): x, y come out of the linear ``u`` head like the other channels. ``"anchored"``: a
+spatially anchored soft-argmax (:class:`SoftArgmaxAnchor`): each query's attention over the
+detail memory's token grid (its own query/key projections) gives an expected grid position, plus
+a learned offset of at most ``anchor_offset_cells`` grid cells (tanh); the xy channels of ``u``
+are that position, in mm of the 80 mm cell, normalised like the targets. Positions then land
+where a query attends, i.e. on the image's features, rather than having to be regressed from
+the query's content.
+
 Decoding. ``u * std + mean`` -> xyz mm; the 6-D part -> rotation matrices by Gram–Schmidt
 (:func:`rot6d_to_matrix_torch`, the torch twin of :func:`callibench.geometry.rot6d_to_matrix`,
 columns b1, b2, b3); contact probability sigmoid(logit); duration exp(log-duration) s.
@@ -54,6 +63,8 @@ __all__ = [
     "N_U",
     "N_PHASES",
     "CharConfig",
+    "POSITION_HEADS",
+    "SoftArgmaxAnchor",
     "UNorm",
     "GRN",
     "ConvNeXtBlock",
@@ -73,6 +84,8 @@ T_POINTS = 384
 N_U = 9
 N_PHASES = 4
 CHECKPOINT_VERSION = 1
+POSITION_HEADS = ("linear", "anchored")
+CELL_MM = 80.0  # side of the cell the action frame is in (DEFAULT_CANVAS), mm
 
 
 @dataclass(frozen=True)
@@ -90,6 +103,9 @@ class CharConfig:
         detail_level: FPN level used as the detail memory (0 = finest, stride 4).
         n_heads, n_layers, dim_ff, dropout: the Transformer decoder.
         T: temporal queries (384 in the paper; kept in every config).
+        position: the x, y head (module docstring): "linear" (u head, the default) or
+            "anchored" (soft-argmax over the detail memory's token grid + a small offset).
+        anchor_offset_cells: the anchored head's largest offset, in detail-grid cells.
     """
 
     name: str = "small"
@@ -105,6 +121,8 @@ class CharConfig:
     dim_ff: int = 128
     dropout: float = 0.0
     T: int = T_POINTS
+    position: str = "linear"
+    anchor_offset_cells: float = 1.0
 
     def __post_init__(self) -> None:
         if self.inputs not in ("isd", "i"):
@@ -118,6 +136,10 @@ class CharConfig:
         stride = 4 * 2 ** (len(self.widths) - 1)
         if self.image_px % stride:
             raise ValueError(f"CharConfig.image_px {self.image_px} must be divisible by {stride} (stem 4, then /2 per stage)")
+        if self.position not in POSITION_HEADS:
+            raise ValueError(f"CharConfig.position must be one of {POSITION_HEADS}, got {self.position!r}")
+        if not self.anchor_offset_cells >= 0:
+            raise ValueError(f"CharConfig.anchor_offset_cells must be >= 0, got {self.anchor_offset_cells}")
         if self.d_model % self.n_heads:
             raise ValueError(f"CharConfig.d_model {self.d_model} must be divisible by n_heads {self.n_heads}")
 
@@ -308,6 +330,31 @@ def rot6d_to_matrix_torch(r6: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return torch.stack([b1, b2, b3], dim=-1)
 
 
+class SoftArgmaxAnchor(nn.Module):
+    """Spatially anchored positions: query states h (B, T, d) attend over the detail tokens
+    (B, side*side, d, row-major from the image's top-left) with their own projections; the
+    attention-weighted mean of the token centres plus ``offset_cells`` x tanh(linear(h)) grid cells
+    is the position, a cell fraction (B, T, 2) with x right and y up (the paper frame): the token
+    of row r, column c has centre ((c + 0.5) / side, 1 - (r + 0.5) / side)."""
+
+    def __init__(self, d: int, side: int, offset_cells: float = 1.0) -> None:
+        super().__init__()
+        self.side, self.offset_cells = side, float(offset_cells)
+        self.q, self.k = nn.Linear(d, d), nn.Linear(d, d)
+        self.offset = nn.Linear(d, 2)
+        nn.init.zeros_(self.offset.weight)
+        nn.init.zeros_(self.offset.bias)
+        r, c = torch.meshgrid(torch.arange(side, dtype=torch.float32), torch.arange(side, dtype=torch.float32), indexing="ij")
+        grid = torch.stack([(c.reshape(-1) + 0.5) / side, 1.0 - (r.reshape(-1) + 0.5) / side], dim=-1)
+        self.register_buffer("grid", grid, persistent=False)
+
+    def forward(self, h: torch.Tensor, detail: torch.Tensor) -> torch.Tensor:
+        if detail.shape[1] != self.side**2:
+            raise ValueError(f"SoftArgmaxAnchor: {detail.shape[1]} detail tokens, expected {self.side}^2")
+        att = torch.softmax(self.q(h) @ self.k(detail).transpose(1, 2) / math.sqrt(h.shape[-1]), dim=-1)
+        return att @ self.grid + torch.tanh(self.offset(h)) * (self.offset_cells / self.side)
+
+
 class CharacterPredictor(nn.Module):
     """f_theta: X (B, C, P, P) -> per-point actions, contact, phase and duration (module docstring)."""
 
@@ -334,6 +381,8 @@ class CharacterPredictor(nn.Module):
         self.dur_head = nn.Sequential(nn.LayerNorm(c.d_model), nn.Linear(c.d_model, 1))
         nn.init.normal_(self.u_head.weight, std=0.01)
         nn.init.zeros_(self.u_head.bias)
+        if c.position == "anchored":
+            self.anchor = SoftArgmaxAnchor(c.d_model, sides[c.detail_level], c.anchor_offset_cells)
 
     def memories(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(structural tokens (B, n_s, d), detail tokens (B, n_d, d)), position-coded."""
@@ -341,6 +390,14 @@ class CharacterPredictor(nn.Module):
         st = p[-1].flatten(2).transpose(1, 2) + self.pe_struct + self.mem_emb[0]
         dt = p[self.config.detail_level].flatten(2).transpose(1, 2) + self.pe_detail + self.mem_emb[1]
         return st, dt
+
+    def query_states(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The decoder's output per query: (structural tokens (B, n_s, d), h (B, T, d), the
+        normalised detail tokens (B, n_d, d) that the anchored position head attends over)."""
+        st, dt = self.memories(x)
+        mem = self.mem_norm(torch.cat([st, dt], dim=1))
+        q = (self.queries + self.pe_time).expand(x.shape[0], -1, -1)
+        return st, self.out_norm(self.decoder(q, mem)), mem[:, st.shape[1]:]
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Args: x (B, C, P, P) from :func:`prepare_input`.
@@ -351,11 +408,13 @@ class CharacterPredictor(nn.Module):
         c = self.config
         if x.ndim != 4 or x.shape[1] != c.in_channels or x.shape[-1] != c.image_px or x.shape[-2] != c.image_px:
             raise ValueError(f"CharacterPredictor: input must be (B, {c.in_channels}, {c.image_px}, {c.image_px}), got {tuple(x.shape)}")
-        st, dt = self.memories(x)
-        mem = self.mem_norm(torch.cat([st, dt], dim=1))
-        q = (self.queries + self.pe_time).expand(x.shape[0], -1, -1)
-        h = self.out_norm(self.decoder(q, mem))
-        return {"u": self.u_head(h), "contact_logit": self.contact_head(h)[..., 0], "phase_logit": self.phase_head(h),
+        st, h, detail = self.query_states(x)
+        u = self.u_head(h)
+        if c.position == "anchored":
+            xy = self.anchor(h, detail) * CELL_MM
+            mean, std = u.new_tensor(self.norm.mean[:2]), u.new_tensor(self.norm.std[:2])
+            u = torch.cat([(xy - mean) / std, u[..., 2:]], dim=-1)
+        return {"u": u, "contact_logit": self.contact_head(h)[..., 0], "phase_logit": self.phase_head(h),
                 "log_duration": self.dur_head(st.mean(dim=1))[:, 0]}
 
     def decode(self, out: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

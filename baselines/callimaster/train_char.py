@@ -44,6 +44,7 @@ from .mae import MAEConfig, MAEData, MAEModel, mae_loss
 
 __all__ = [
     "load_char_settings",
+    "mae_source",
     "array_hash",
     "PseudoData",
     "UnlabeledData",
@@ -311,6 +312,13 @@ def _unlabeled(args: argparse.Namespace, conf: dict[str, Any], mc: CharConfig, l
     return s, info
 
 
+def mae_source(conf: dict[str, Any]) -> str:
+    """Name of the MAE checkpoint (``char-mae-<name>``) whose encoder starts Stage IV: the config's
+    ``"mae_from"`` when it reuses another config's MAE (MAE pretraining sees the encoder only, so a
+    config that changes only the decoder or heads can share it), else the config's own model name."""
+    return str(conf.get("mae_from") or conf["model"]["name"])
+
+
 def run_mae(args, conf, log) -> Path:
     mc = CharConfig.from_dict(conf["model"])
     s, info = _unlabeled(args, conf, mc, log)
@@ -340,7 +348,7 @@ def run_stage4(args, conf, log) -> Path:
             "chars_hash": hashlib.sha256("".join(map(str, ps.chars)).encode()).hexdigest()[:16], "metadata": _meta(ps),
             "synthetic_label": "pseudo-actions from g_phi on font characters (synthetic)"}
     log(f"stage IV data: {info['n']} pseudo-action characters, hash {info['hash']}")
-    mae_dir = Path(args.out) / f"char-mae-{mc.name}"
+    mae_dir = Path(args.out) / f"char-mae-{mae_source(conf)}"
     enc = None
     if not args.no_mae:
         enc, _ = load_mae_encoder(mae_dir, mc)
@@ -435,8 +443,11 @@ def main(argv: list[str] | None = None) -> int:
     log = line_logger(args.log)
     t0 = time.time()
     if args.stage in ("mae", "all") and not args.no_mae:
-        run_mae(args, conf, log)
-        log(f"MAE done at {time.time() - t0:.0f} s")
+        if conf.get("mae_from"):
+            log(f"MAE: reusing char-mae-{conf['mae_from']} (config field mae_from; MAE does not involve the decoder or heads)")
+        else:
+            run_mae(args, conf, log)
+            log(f"MAE done at {time.time() - t0:.0f} s")
     run_stages_iv_v(args, conf, log, t0)
     return 0
 
