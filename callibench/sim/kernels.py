@@ -109,21 +109,32 @@ def _contact_pass(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh):  # pra
 
 def _filter_levels(T, A, A1, A2, gain, d, nk):  # pragma: no cover
     n, B, _, _, P = T.shape
-    for k in range(nk, P):
-        s = gain[k]
-        a1, a2 = -(1.0 - s) * (1.0 + d), (1.0 - s) * d
+    s = gain[nk:].copy()
+    a1 = -(1.0 - s) * (1.0 + d)
+    a2 = (1.0 - s) * d
+    # Direct form II transposed state of every series (b, i, j, level), levels innermost
+    # (contiguous, independent: the frames' dependency chains run side by side).
+    z0 = np.empty((B, 3, 3, P - nk))
+    z1 = np.empty((B, 3, 3, P - nk))
+    for b in range(B):
+        for i in range(3):
+            for j in range(3):
+                for k in range(P - nk):
+                    z0[b, i, j, k] = -a1[k] * A1[b, i, j, nk + k] - a2[k] * A2[b, i, j, nk + k]
+                    z1[b, i, j, k] = -a2[k] * A1[b, i, j, nk + k]
+    for t in range(n):
         for b in range(B):
             for i in range(3):
                 for j in range(3):
-                    z0 = -a1 * A1[b, i, j, k] - a2 * A2[b, i, j, k]
-                    z1 = -a2 * A1[b, i, j, k]
-                    for t in range(n):
-                        x = T[t, b, i, j, k]
-                        y = z0 + s * x
+                    x_, y_ = T[t, b, i, j, nk:], A[t, b, i, j, nk:]
+                    w0, w1 = z0[b, i, j], z1[b, i, j]
+                    for k in range(P - nk):
+                        x = x_[k]
+                        y = w0[k] + s[k] * x
                         # scipy's direct form II transposed with b = (s, 0, 0), a = (1, a1, a2).
-                        z0 = z1 + x * 0.0 - y * a1
-                        z1 = x * 0.0 - y * a2
-                        A[t, b, i, j, k] = y
+                        w0[k] = w1[k] + x * 0.0 - y * a1[k]
+                        w1[k] = x * 0.0 - y * a2[k]
+                        y_[k] = y
 
 
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
