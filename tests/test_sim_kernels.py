@@ -104,3 +104,18 @@ def test_filter_levels_is_scipys_lfilter_bit_for_bit() -> None:
         y = s * T[i, ..., k] - a1 * y1 - a2 * y2
         assert np.allclose(A[i, ..., k], y, rtol=1e-12, atol=1e-12)
         y1, y2 = y, y1
+
+
+def test_compiled_grid_placement_traces_the_same_outline(monkeypatch) -> None:
+    from callibench.sim.section import footprint_outline
+
+    rng = np.random.default_rng(4)
+    prm = BrushParams()
+    clouds = []
+    for n, spread in [(1, 0.1), (2, 0.05), (40, 0.3), (3000, 2.5), (800, 30.0)]:  # the last: a coarser grid
+        xy = rng.normal(0.0, spread, (n, 2)) + rng.uniform(-50, 50, 2)
+        clouds += [xy.astype(np.float32), np.ascontiguousarray(xy.astype(np.float32).T).T, xy]
+    fast = [footprint_outline(c, prm) for c in clouds]
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    for c, a in zip(clouds, fast):
+        assert np.array_equal(a, footprint_outline(c, prm))

@@ -13,7 +13,9 @@ with or without them (``tests/test_sim_kernels.py``):
 * :func:`contact_pass`: the paper constraint z >= 0, the contact set, friction and the contact
   particles' xy of one trajectory;
 * :func:`filter_levels`: the closed-form air's per-level IIR filter of the affine coefficients
-  (:mod:`callibench.sim.air`), scipy's ``lfilter`` arithmetic without a call per level.
+  (:mod:`callibench.sim.air`), scipy's ``lfilter`` arithmetic without a call per level;
+* :func:`mark_cells`: a footprint's occupancy grid from its contact particles
+  (:mod:`callibench.sim.section`).
 
 Without numba (or with ``CALLIBENCH_NUMBA=0``) :data:`AVAILABLE` is False and the simulator
 runs its numpy path. The first call compiles (a few seconds), cached beside this module.
@@ -28,7 +30,7 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels"]
+__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels", "mark_cells"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
@@ -137,13 +139,21 @@ def _filter_levels(T, A, A1, A2, gain, d, nk):  # pragma: no cover
                         y_[k] = y
 
 
+def _mark_cells(c, lo0, lo1, inv, margin, occ):  # pragma: no cover
+    for i in range(c.shape[1]):
+        ix = np.intp((np.float64(c[0, i]) - lo0) * inv)
+        iy = np.intp((np.float64(c[1, i]) - lo1) * inv)
+        occ[iy + margin, ix + margin] = 255
+
+
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
     _integrate_c = _jit(_integrate)
     _contact_pass_c = _jit(_contact_pass)
     _filter_levels_c = _jit(_filter_levels)
+    _mark_cells_c = _jit(_mark_cells)
 else:  # pragma: no cover
-    _integrate_c = _contact_pass_c = _filter_levels_c = None
+    _integrate_c = _contact_pass_c = _filter_levels_c = _mark_cells_c = None
 
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
@@ -188,3 +198,10 @@ def filter_levels(T: np.ndarray, A: np.ndarray, A1: np.ndarray, A2: np.ndarray, 
     transposed), so the same bits.
     """
     _filter_levels_c(T, A, A1, A2, gain, float(d), int(nk))
+
+
+def mark_cells(c: np.ndarray, lo0: float, lo1: float, inv: float, margin: int, occ: np.ndarray) -> None:
+    """Mark the occupancy grid's cells of particles c (2, n) mm (float32 or float64): cell
+    (floor((y - lo1) inv) + margin, floor((x - lo0) inv) + margin) of ``occ`` (H, W) uint8 is
+    set to 255, with :func:`callibench.sim.section.footprint_outline`'s float64 expressions."""
+    _mark_cells_c(c, lo0, lo1, inv, margin, occ)

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from ..contact import N_POINTS, canonicalize_contour, canonicalize_contours
+from . import kernels
 from .params import BrushParams
 
 __all__ = ["footprint_contour", "footprint_outline", "footprint_contours"]
@@ -49,9 +50,21 @@ def footprint_contours(xys: list[np.ndarray], params: BrushParams) -> np.ndarray
 def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     """Contact particle positions (n, 2) mm, n >= 1 -> the footprint's traced outer boundary
     (m, 2) mm, m >= 3, in the tracer's own orientation and start (not yet resampled)."""
-    xy = np.asarray(xy, dtype=np.float64)
+    xy = np.asarray(xy)
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
         raise ValueError(f"contact particles must have shape (n, 2) with n >= 1, got {xy.shape}")
+    if kernels.AVAILABLE:
+        # The grid placement compiled (:func:`~callibench.sim.kernels.mark_cells`): the same
+        # cells from the same float64 expressions, without the float64 copies.
+        c = xy.T  # (2, n), contiguous for the simulator's contact particles
+        lo = c.min(axis=1).astype(np.float64)  # exact: min commutes with the float64 cast
+        hi = c.max(axis=1).astype(np.float64)
+        h = max(float(params.grid_mm), float(np.max(hi - lo)) / 400.0)
+        r_splat, r_close, margin, W, H = _layout(lo, hi, h, params)
+        occ = np.zeros((H, W), dtype=np.uint8)
+        kernels.mark_cells(c, float(lo[0]), float(lo[1]), 1.0 / h, margin, occ)
+        return _trace(occ, lo, h, r_splat, r_close, margin, params)
+    xy = xy.astype(np.float64, copy=False)
     # Component-major copy: min/max along contiguous rows is several times faster than
     # along axis 0 of an (n, 2) array.
     c = np.ascontiguousarray(xy.T)  # (2, n)
@@ -60,23 +73,32 @@ def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     h = max(float(params.grid_mm), float(np.max(hi - lo)) / 400.0)
     u = c - lo[:, None]
     u *= 1.0 / h
-    return _trace(u.astype(np.intp), lo, hi, h, params)
+    ij0 = u.astype(np.intp)
+    r_splat, r_close, margin, W, H = _layout(lo, hi, h, params)
+    occ = np.zeros((H, W), dtype=np.uint8)
+    flat = ij0[1] * W
+    flat += ij0[0]
+    flat += margin * (W + 1)  # cell (row ij0[1] + margin, column ij0[0] + margin)
+    occ.ravel()[flat] = 255
+    return _trace(occ, lo, h, r_splat, r_close, margin, params)
 
 
-def _trace(ij0: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> np.ndarray:
-    """Occupancy grid of cell h mm from the particles' cell offsets ij0 (2, n) (floor of
-    (xy - lo) / h) -> the traced outline (m, 2) mm, m >= 3."""
+def _layout(lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> tuple[int, int, int, int, int]:
+    """Grid of cell h mm over the bounds lo..hi (2,) mm -> (splat radius, closing radius,
+    margin, width, height) in cells; the particles' cells start at (margin, margin)."""
     close_mm = max(params.close_radius_mm, 0.6 * params.segment_mm)
     r_splat = max(1, int(round(params.splat_radius_mm / h)))
     r_close = int(round(close_mm / h))
     margin = r_splat + r_close + 2
     W = int(np.floor((hi[0] - lo[0]) / h)) + 2 * margin + 2
     H = int(np.floor((hi[1] - lo[1]) / h)) + 2 * margin + 2
-    occ = np.zeros((H, W), dtype=np.uint8)
-    flat = ij0[1] * W
-    flat += ij0[0]
-    flat += margin * (W + 1)  # cell (row ij0[1] + margin, column ij0[0] + margin)
-    occ.ravel()[flat] = 255
+    return r_splat, r_close, margin, W, H
+
+
+def _trace(occ: np.ndarray, lo: np.ndarray, h: float, r_splat: int, r_close: int, margin: int,
+           params: BrushParams) -> np.ndarray:
+    """Occupancy grid (H, W) uint8 of cell h mm (255 where a particle falls, its cells offset
+    by ``margin``) -> the traced outline (m, 2) mm, m >= 3."""
     # Splat then close = dilate by (splat + close) then erode by close: one pass fewer.
     occ = cv2.dilate(occ, _disc(r_splat + r_close))
     if r_close > 0:
