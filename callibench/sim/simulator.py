@@ -280,6 +280,8 @@ def _run_particles(
     # First penetrating level of each frame over the batch (P where none).
     pen_lv = pen_all.any(axis=0)  # (T, P)
     pen_first = np.where(pen_lv.any(axis=-1), pen_lv.argmax(axis=-1), P)
+    # Frames where every level from the first penetrating one down penetrates, in every trajectory.
+    pen_tail = np.all(pen_all | (np.arange(P)[None, :] < pen_first[:, None])[None], axis=(0, 2))  # (T,)
     vh32 = vhat.astype(f32)
     zeros_B = np.zeros(B)
     last_frames = {int(v) for v in last}
@@ -429,13 +431,14 @@ def _run_particles(
         if any_pen:
             pen = pen_all[:, t]
             fp = fold.at(t)
-            w = np.clip(chi_pred / W_SATURATION, 0.0, 1.0).astype(f32)[:, None]  # (B, 1)
+            w = np.minimum(np.maximum(chi_pred / W_SATURATION, 0.0), 1.0).astype(f32)[:, None]  # (B, 1), clipped
             # eq. (2): d_k = (w_t d_k^axis - (1 - w_t) v_hat) / |...|, x and y side by side (B, 2 Nh).
             vxy = np.repeat(vh32[:, t], Nh, axis=-1)
             g = w * fp["daxy"] - (1 - w) * vxy
             n = np.hypot(g[:, :Nh], g[:, Nh:])
             if n.min() > 1e-6:
-                g /= np.concatenate([n, n], axis=-1)
+                g[:, :Nh] /= n
+                g[:, Nh:] /= n
             else:  # the two directions cancel: fall back on d_k^axis
                 ok = np.concatenate([n, n], axis=-1) > 1e-6
                 g = np.where(ok, g / np.where(ok, np.concatenate([n, n], axis=-1), 1.0), fp["daxy"])
@@ -446,16 +449,20 @@ def _run_particles(
             ell = fold.ell[:, t, k0:]  # (B, K)
             # Radial spreading grows with chi_t, ramped in over spread_ramp_mm of fold length.
             spread = (f32(prm.spreading) * chi_pred.astype(f32))[:, None] * fold.ramp[:, t, k0:]
-            coef = np.stack([sk * ell, sk * (spread * beta[k0:])], axis=-1)  # (B, K, 2)
-            rows = np.stack([g * fp["axial"] + fp["uxy"], fp["rxy"]], axis=1)  # (B, 2, 2 Nh)
+            coef = np.empty((B, P - k0, 2), dtype=f32)  # (B, K, 2), contiguous as np.stack's
+            np.multiply(sk, ell, out=coef[..., 0])
+            np.multiply(sk, spread * beta[k0:], out=coef[..., 1])
+            rows = np.empty((B, 2, 2 * Nh), dtype=f32)  # (B, 2, 2 Nh)
+            np.multiply(g, fp["axial"], out=rows[:, 0])
+            rows[:, 0] += fp["uxy"]
+            rows[:, 1] = fp["rxy"]
             off = np.matmul(coef, rows)  # (B, K, 2 Nh)
             xl[:, 0, k0:] += off[:, :, :Nh]
             xl[:, 1, k0:] += off[:, :, Nh:]
-            pk = pen[:, k0:]
-            if pk.all():  # the usual case: every level from the first penetrating one down
+            if pen_tail[t]:  # the usual case: every level from the first penetrating one down
                 zl[:, k0:] = 0.0
             else:
-                zl[:, k0:][pk] = 0.0
+                zl[:, k0:][pen[:, k0:]] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
         kz = P
