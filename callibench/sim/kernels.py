@@ -41,7 +41,8 @@ except ImportError:  # pragma: no cover
 AVAILABLE = numba is not None and os.environ.get("CALLIBENCH_NUMBA", "1") != "0"
 
 
-def _integrate(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low):  # pragma: no cover
+def _integrate(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low, n_pred,
+               levels):  # pragma: no cover
     B, _, M = cur.shape
     P = M // Nh
     g = gain_free[c0 - F :]
@@ -72,6 +73,20 @@ def _integrate(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, 
                     cnt += 1
             zmin[b, k] = lo
             n_low[b, k] = cnt
+    # Over the batch: the first level within eps of the paper and the first below it.
+    k_low, k_neg = P, P
+    for k in range(lv0, P):
+        for b in range(B):
+            if k_low == P and zmin[b, k] <= eps:
+                k_low = k
+            if k_neg == P and zmin[b, k] < 0.0:
+                k_neg = k
+    for b in range(B):
+        cnt = 0
+        for k in range(k_low, P):
+            cnt += n_low[b, k]
+        n_pred[b] = cnt
+    levels[0], levels[1] = k_low, k_neg
 
 
 def _contact_pass(x, xp, was, kz, kc, was_from, friction, eps, keep, Nh):  # pragma: no cover
@@ -158,19 +173,22 @@ else:  # pragma: no cover
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
               damping: np.float32, c0: int, F: int, place_roots: bool, lv0: int, Nh: int, eps: np.float32,
-              zmin: np.ndarray, n_low: np.ndarray) -> None:
+              zmin: np.ndarray, n_low: np.ndarray, n_pred: np.ndarray, levels: np.ndarray) -> None:
     """One frame's free-particle update, in place, for B trajectories.
 
     cur (B, 3, M) float32: frame t - 1; new (B, 3, M): frame t - 2 on entry, frame t on return
     (columns c0.., and the root columns [0, F) when ``place_roots``); rrest (B, 3, M): R_t rest_k
     (columns c0.., and [0, F) when placing roots); p (B, 3) the tip positions; gain_free (M - F,)
     s_k of the free columns. Per level k in [lv0, N_p): zmin[b, k] (float32 mm) the lowest
-    height and n_low[b, k] (int64) the particles with z <= eps, of the new state.
+    height and n_low[b, k] (int64) the particles with z <= eps, of the new state; levels (2,)
+    int64: the first level from lv0 with a particle within eps in any trajectory and the first
+    with one below the paper (N_p where none); n_pred (B,) int64 the particles within eps from
+    the first of those levels on.
 
     x_hat = x + damping (x - x_prev) and x = x_hat + s_k (p_t + R_t rest_k - x_hat), the numpy
     path's float32 operations in its order.
     """
-    _integrate_c(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low)
+    _integrate_c(cur, new, rrest, p, gain_free, damping, c0, F, place_roots, lv0, Nh, eps, zmin, n_low, n_pred, levels)
 
 
 def contact_pass(x: np.ndarray, xp: np.ndarray, was: np.ndarray, kz: int, kc: int, was_from: int, friction: bool,

@@ -292,6 +292,8 @@ def _run_particles(
     use_kernels = kernels.AVAILABLE
     zmin_k = np.empty((B, P), dtype=f32)  # the compiled integration's lowest height per level
     nlow_k = np.zeros((B, P), dtype=np.int64)  # and its count of particles within eps
+    npred_k = np.zeros(B, dtype=np.int64)  # particles within eps from the first such level on
+    levels_k = np.zeros(2, dtype=np.int64)  # first level within eps, first below the paper
     x = np.empty((B, 3, M), dtype=f32)
     x_prev = np.empty_like(x)
     tmp = np.empty_like(x)
@@ -387,7 +389,7 @@ def _run_particles(
         if fused:
             # Steps 1-3 and each level's lowest height / count within eps in one compiled sweep.
             kernels.integrate(x, x_prev, Rrest, pt, gain_free, damping, c0, F, win is None, lv0, Nh, eps,
-                              zmin_k, nlow_k)
+                              zmin_k, nlow_k, npred_k, levels_k)
             x, x_prev = x_prev, x
         else:
             if win is None:
@@ -414,16 +416,24 @@ def _run_particles(
                     x[:, :, :F] = tgt[:, :, :F]
         xl = x.reshape(B, 3, P, Nh)
         zl = xl[:, 2]  # (B, P, Nh)
-        zmin = zmin_k[:, lv0:] if fused else zl[:, lv0:].min(axis=-1)  # (B, P - lv0), before contact handling
-        lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P - lv0,) over the batch
-        low_lv = lowest <= eps
-        # chi_t before contact handling drives w_t and the spreading (eq. 2).
-        k_low = lv0 + int(low_lv.argmax()) if low_lv.size and (low_lv[-1] or low_lv.any()) else P
-        if k_low < P:
-            n_pred = nlow_k[:, k_low:].sum(axis=1) if fused else np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2))
-            chi_pred = n_pred / M
+        # chi_t before contact handling drives w_t and the spreading (eq. 2); the first level
+        # within eps (k_low) and the first below the paper (k_neg) of the state before contact handling.
+        if fused:
+            k_low, k_neg = int(levels_k[0]), int(levels_k[1])
+            chi_pred = npred_k / M if k_low < P else zeros_B
         else:
-            chi_pred = zeros_B
+            zmin = zl[:, lv0:].min(axis=-1)  # (B, P - lv0)
+            lowest = zmin.min(axis=0) if B > 1 else zmin[0]  # (P - lv0,) over the batch
+            low_lv = lowest <= eps
+            k_low = lv0 + int(low_lv.argmax()) if low_lv.size and (low_lv[-1] or low_lv.any()) else P
+            k_neg = P
+            if k_low < P:
+                chi_pred = np.count_nonzero(zl[:, k_low:] <= eps, axis=(1, 2)) / M
+                below = lowest < 0.0  # below the paper implies within eps of it
+                if below.any():
+                    k_neg = lv0 + int(below.argmax())
+            else:
+                chi_pred = zeros_B
 
         # 4. Contact folding where the axial reference a_k = p + (1 - kappa_k) L u is below the paper.
         k0 = int(pen_first[t])
@@ -465,13 +475,9 @@ def _run_particles(
                 zl[:, k0:][pen[:, k0:]] = 0.0
         # Unilateral paper constraint, only on the levels that reach below it (the fold put
         # the penetrating levels at z = 0 and moved no z otherwise).
-        kz = P
-        if k_low < P:  # below the paper implies within eps of it
-            below = lowest < 0.0
-            if below.any():
-                kz = lv0 + int(below.argmax())
-                if not use_kernels:
-                    np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
+        kz = k_neg
+        if kz < P and not use_kernels:
+            np.maximum(zl[:, kz:], 0.0, out=zl[:, kz:])
 
         # Contact bookkeeping over the levels that reach the paper: within eps before the
         # fold, or penetrating (put on the paper by it).
