@@ -21,6 +21,7 @@ from callibench.trajectory import Trajectory
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "leaderboard" / "results"
 TABLES_ROWS = 15_000  # rows of Tables I-V complete (issue 13)
+MORE_PAIR_LINES = 2  # room for two more Table I pair lines (e.g. surrogate-small, surrogate-paper)
 
 needs_results = pytest.mark.skipif(not RESULTS.is_dir(), reason="no committed leaderboard/results")
 
@@ -35,21 +36,25 @@ def _lines():
 def test_leaderboard_is_under_budget_now_and_projected_with_tables_one_to_five():
     now = tree_bytes(REPO / "leaderboard")
     assert now < BUDGET_BYTES, f"leaderboard/ is {now / 2**20:.1f} MiB"
-    line_bytes, pair_bytes, n_rows = 0, 0, 0
+    line_bytes, pair_bytes, n_rows, n_pair_lines = 0, 0, 0, 0
     for f, rows in _lines():
         kept = [p for r in rows if r["sample_id"] in committed_ids(rows) for p in prediction_files(f, r) if p.exists()]
         size = sum(len(json.dumps(r, sort_keys=True)) + 1 for r in rows) + sum(p.stat().st_size for p in kept)
         if rows[0]["protocol"] == "forward" and rows[0]["method"] in PAIR_MODELS:
-            pair_bytes += size  # Table I is complete already: one split, every pair kept
+            pair_bytes += size  # Table I pair lines: one split, their first PAIR_FIRST_N predictions kept
+            n_pair_lines += 1
         else:
             line_bytes, n_rows = line_bytes + size, n_rows + len(rows)
     # Projection: Tables I-V at 15,000 rows, the other lines at today's bytes per row (its row
-    # and its share of its line's committed predictions), Table I's pairs as committed, and
-    # everything else in leaderboard/ (tables, figures) as it is.
+    # and its share of its line's committed predictions), Table I's pair lines as committed plus
+    # MORE_PAIR_LINES more of their mean size, and everything else in leaderboard/ (tables,
+    # figures) as it is.
     other = tree_bytes(REPO / "leaderboard") - tree_bytes(RESULTS)
-    projected = line_bytes / n_rows * TABLES_ROWS + pair_bytes + other
+    pairs = pair_bytes * (1 + MORE_PAIR_LINES / max(n_pair_lines, 1))
+    projected = line_bytes / n_rows * TABLES_ROWS + pairs + other
     print(f"now {now / 2**20:.1f} MiB, projected {projected / 2**20:.1f} MiB "
-          f"({line_bytes / n_rows:.0f} B per row, pairs {pair_bytes / 2**20:.1f} MiB, other {other / 2**20:.1f} MiB)")
+          f"({line_bytes / n_rows:.0f} B per row, pairs {pair_bytes / 2**20:.1f} MiB in {n_pair_lines} lines + "
+          f"{MORE_PAIR_LINES} more, other {other / 2**20:.1f} MiB)")
     assert projected < BUDGET_BYTES, f"projected {projected / 2**20:.1f} MiB"
 
 
