@@ -10,7 +10,8 @@ is rendered under /s twice, alternating the order per sample: with
 ``simulate(..., engine="reference")`` (the loop that rendered the committed rows: every frame
 integrated, footprints and ink frame by frame) and with the default fast engine (closed-form
 air, the upper levels in closed form while the tip works, the level-major loop, the footprint
-layout and the ink of all frames at once). Stages, in seconds per sample: ``predict`` (once),
+layout and the ink of all frames at once, and the compiled passes of ``callibench.sim.kernels``
+where numba is installed: the output's ``kernels`` says which). Stages, in seconds per sample: ``predict`` (once),
 ``resample`` (Centerline -> trajectory, or the 240 Hz / 0.3 mm resampling of a trajectory),
 ``particles``, ``sections``, ``ink`` (from ``SimResult.timings``) and ``metrics`` (every image
 metric against the sample's ink). ``render`` = resample + simulate, what the evaluation times
@@ -138,7 +139,11 @@ def main() -> int:
     args = ap.parse_args()
     if args.n < 1 or args.repeats < 1:
         ap.error("--n and --repeats must be >= 1")
-    out: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus", "runs": []}
+    from callibench.sim import kernels
+
+    out: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+                           "kernels": "numba" if kernels.AVAILABLE else "numpy", "runs": []}
+    print(f"fast engine's per-frame passes: {out['kernels']}", flush=True)
     if args.predictions:
         for folder in args.predictions:
             print(folder, flush=True)
