@@ -4,15 +4,16 @@ Registered names (``callibench.methods.BASELINES``, ``"callimaster:ablations:<Cl
 
 * ``callimaster-nopt`` (:class:`CallimasterNoPTMethod`, "w/o post-training"): no Stage V. This is
   exactly ``callimaster-stage4`` (:class:`.method.CallimasterStage4Method`, the committed
-  ``weights/char-stage4-small``) under the Table V name: nothing is retrained, its predictions are
+  ``weights/char-stage4-<CONFIG_NAME>``) under the Table V name: nothing is retrained, its predictions are
   ``callimaster-stage4``'s. Missing Stage IV weights raise FileNotFoundError (no fallback).
-* ``callimaster-nomi`` (:class:`CallimasterNoMIMethod`, "w/o multi-input"): the small config
+* ``callimaster-nomi`` (:class:`CallimasterNoMIMethod`, "w/o multi-input"): the registered config
+  (``CONFIG_NAME`` of method.py: ``small-anchored`` from method version 2)
   with ``inputs = "i"`` (ink channel only, no skeleton S and distance field D), MAE, Stage IV and
-  Stage V all retrained with that switch (config name ``small-nomi``). A 6-DoF method.
-* ``callimaster-no6dof`` (:class:`CallimasterNo6DoFMethod`, "w/o 6-DoF"): the small config with
+  Stage V all retrained with that switch (config name ``<CONFIG_NAME>-nomi``). A 6-DoF method.
+* ``callimaster-no6dof`` (:class:`CallimasterNo6DoFMethod`, "w/o 6-DoF"): the registered config with
   ``output = "centerline"``: f_theta's u head predicts the 3 position channels only (x, y and the
   tip height z; no orientation, the brush is upright), trained through Stage IV and Stage V like
-  ``callimaster`` (config ``small-no6dof``; its MAE encoder is the committed ``char-mae-small``,
+  ``callimaster`` (config ``<CONFIG_NAME>-no6dof``; its MAE encoder is the base's, the committed ``char-mae-small``,
   since MAE pretraining does not involve the output head). It is a **centerline method**: the
   runs of contact probability > 0.5 become strokes in order, xy scaled from the 80 mm cell to the
   canvas, and the width at each point is the ``sim`` calibration read backwards at the predicted
@@ -46,7 +47,7 @@ import numpy as np
 from callibench.canvas import Canvas
 from callibench.trajectory import Centerline
 
-from .method import CELL_MM, CONFIG_NAME, CallimasterMethod, CallimasterStage4Method, _weights_hash, check_image
+from .method import CELL_MM, CONFIG_NAME, METHOD_VERSION, CallimasterMethod, CallimasterStage4Method, _weights_hash, check_image
 
 __all__ = [
     "VARIANTS",
@@ -110,7 +111,7 @@ class _Variant(CallimasterMethod):
         else:
             self.weights_path, self.tag = HERE / "weights" / f"char-stage5-{name}", f"stage5-{self.variant}"
         have = (self.weights_path / "model.safetensors").is_file()
-        self.version = f"1+{self.tag}.{_weights_hash(self.weights_path) if have else 'missing'}"
+        self.version = f"{METHOD_VERSION}+{self.tag}.{_weights_hash(self.weights_path) if have else 'missing'}"
         self.net = None
         self.device = "cpu"
         self.last_info = {}

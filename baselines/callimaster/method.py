@@ -17,9 +17,11 @@ Per image (float32 (H, W) coverage, 1 = ink, on ``canvas``):
    quaternions xyzw (``geometry.matrix_to_quat``), contact = probability > 0.5.
 4. **No NaN leaves predict**: non-finite network outputs raise ValueError (recorded failure).
 
-Weights: ``weights/char-stage5-small`` (Stage V); when that folder is absent, Stage IV's
-``weights/char-stage4-small`` and the version says ``stage4-fallback``. A checkpoint of another
-config than ``config.json``'s ``character.configs.small.model`` is refused in :meth:`setup`,
+Weights: ``weights/char-stage5-<CONFIG_NAME>`` (Stage V); when that folder is absent, Stage IV's
+``weights/char-stage4-<CONFIG_NAME>`` and the version says ``stage4-fallback``. ``CONFIG_NAME`` is
+``small-anchored`` from method version 2 (session 5: the anchored position head; version 1 was
+``small``, whose checkpoints stay committed and loadable with ``weights=``). A checkpoint of another
+config than ``config.json``'s ``character.configs.<CONFIG_NAME>.model`` is refused in :meth:`setup`,
 naming the differing fields. ``callimaster-stage4`` (:class:`CallimasterStage4Method`) always
 loads the Stage IV weights (the stage-by-stage comparison).
 """
@@ -39,9 +41,9 @@ from callibench.trajectory import Trajectory
 __all__ = ["CallimasterMethod", "CallimasterStage4Method", "check_image", "CELL_MM"]
 
 HERE = Path(__file__).resolve().parent
-CONFIG_NAME = "small"
+CONFIG_NAME = "small-anchored"
 CELL_MM = 80.0
-METHOD_VERSION = "1"
+METHOD_VERSION = "2"  # 2: config small-anchored (session 5); 1: small
 
 
 def check_image(image: np.ndarray, canvas: Canvas) -> np.ndarray:
