@@ -182,6 +182,15 @@ def test_missing_weights_name_the_training_command(tmp_path):
         m.setup()
 
 
+def test_registered_config_and_versions_per_config():
+    """The registered method loads small-anchored (version 2); the session-4 small checkpoint keeps version 1."""
+    from callibench.baselines.baseline.method import CONFIG_NAME, CONFIG_VERSIONS, METHOD_VERSION
+
+    assert CONFIG_NAME == "small-anchored" and CONFIG_VERSIONS[CONFIG_NAME] == METHOD_VERSION == "2"
+    assert BaselineMethod().version.startswith("2+") and BaselineMethod(config="small").version.startswith("1+")
+    assert BaselineMethod().expect_dict["position"] == "anchored"
+
+
 def test_registered():
     from callibench.methods import get_method
 

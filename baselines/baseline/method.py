@@ -14,8 +14,10 @@ Per image (float32 (H, W) coverage, 1 = ink, on ``canvas``):
 4. **No NaN leaves predict**: non-finite outputs raise ValueError (a recorded failure). A
    prediction with no pen-down point is refused the same way ("no stroke").
 
-Weights: ``weights/baseline-small``; a checkpoint of another config than ``config.json``'s
-``configs.small.model`` is refused in :meth:`setup`, naming the differing fields; missing weights
+Weights: ``weights/baseline-<CONFIG_NAME>``, ``CONFIG_NAME`` = ``small-anchored`` from method
+version 2 (session 5: the anchored xy head; version 1 was ``small``, whose checkpoint stays committed
+and loads with ``config="small"``); a checkpoint of another config than ``config.json``'s
+``configs.<CONFIG_NAME>.model`` is refused in :meth:`setup`, naming the differing fields; missing weights
 raise FileNotFoundError naming the training command.
 """
 
@@ -33,9 +35,10 @@ from callibench.trajectory import Centerline
 __all__ = ["BaselineMethod", "CELL_MM"]
 
 HERE = Path(__file__).resolve().parent
-CONFIG_NAME = "small"
+CONFIG_NAME = "small-anchored"
 CELL_MM = 80.0  # side of the training cell (the default canvas the font targets were made on), mm
-METHOD_VERSION = "1"
+METHOD_VERSION = "2"  # of CONFIG_NAME
+CONFIG_VERSIONS = {"small": "1", "small-anchored": "2"}  # method version of each config's checkpoint (v1: session 4)
 
 
 class BaselineMethod(Method):
@@ -52,7 +55,7 @@ class BaselineMethod(Method):
         self.expect_dict = load_settings(config)["model"]
         self.weights_path = Path(weights) if weights is not None else HERE / "weights" / f"baseline-{config}"
         f = self.weights_path / "model.safetensors"
-        self.version = f"{METHOD_VERSION}+{hashlib.sha256(f.read_bytes()).hexdigest()[:8] if f.is_file() else 'missing'}"
+        self.version = f"{CONFIG_VERSIONS.get(config, METHOD_VERSION)}+{hashlib.sha256(f.read_bytes()).hexdigest()[:8] if f.is_file() else 'missing'}"
         self.net = None
         self.device = "cpu"
 
