@@ -62,3 +62,15 @@ def test_a_config_named_line_refuses_a_checkpoint_of_another_config():
         make_models(SURROGATE_CHECKPOINTS["surrogate"], names=["surrogate-paper"])
     with pytest.raises(ValueError, match="unknown forward model"):
         make_models(None, names=["surrogate2"])
+
+
+def test_surrogate_small_is_the_v2_checkpoint_not_the_one_callimaster_was_trained_through():
+    (old,) = make_models(None, names=["surrogate"])
+    (new,) = make_models(None, names=["surrogate-small"])
+    assert new.name == "surrogate-small" and new.protocol.settings["config"] == "small"
+    assert new.protocol.settings["checkpoint_hash"] != old.protocol.settings["checkpoint_hash"]
+    assert new.recipe is not None and new.recipe[0] == str(SURROGATE_CHECKPOINTS["surrogate-small"])
+    import json
+
+    cfg = json.loads((SURROGATE_CHECKPOINTS["surrogate-small"] / "config.json").read_text())
+    assert cfg["data"]["n_logs"] == 1000 and cfg["teacher"]["split"] == "train" and cfg["teacher"]["n_sequences"] == 540
