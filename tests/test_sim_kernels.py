@@ -119,3 +119,26 @@ def test_compiled_grid_placement_traces_the_same_outline(monkeypatch) -> None:
     monkeypatch.setattr(kernels, "AVAILABLE", False)
     for c, a in zip(clouds, fast):
         assert np.array_equal(a, footprint_outline(c, prm))
+
+
+def test_closed_grid_is_opencvs_dilate_then_erode() -> None:
+    # Random sparse grids, the set cells also touching the border (where OpenCV's default
+    # borders differ: empty for dilate, full for erode), discs of several radii.
+    import cv2
+
+    from callibench.sim.section import _disc, _row_spans
+
+    rng = np.random.default_rng(7)
+    for _ in range(400):
+        H, W = (int(v) for v in rng.integers(1, 40, 2))
+        rd, re = int(rng.integers(1, 9)), int(rng.integers(0, 6))
+        n = int(rng.integers(1, 60))
+        pts = np.stack([rng.uniform(0, W, n), rng.uniform(0, H, n)]).astype(np.float32)
+        occ = np.zeros((H, W), np.uint8)
+        kernels.mark_cells(pts, 0.0, 0.0, 1.0, 0, occ)
+        ref = cv2.dilate(occ, _disc(rd))
+        if re:
+            ref = cv2.erode(ref, _disc(re))
+        got = kernels.closed_grid(pts, 0.0, 0.0, 1.0, 0, H, W, _row_spans(rd), _row_spans(re))
+        assert np.array_equal(got, ref), (H, W, rd, re)
+    assert kernels.bounds(pts) == tuple(np.float64(v) for v in (*pts.min(axis=1), *pts.max(axis=1)))

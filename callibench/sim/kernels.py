@@ -15,7 +15,10 @@ with or without them (``tests/test_sim_kernels.py``):
 * :func:`filter_levels`: the closed-form air's per-level IIR filter of the affine coefficients
   (:mod:`callibench.sim.air`), scipy's ``lfilter`` arithmetic without a call per level;
 * :func:`mark_cells`: a footprint's occupancy grid from its contact particles
-  (:mod:`callibench.sim.section`).
+  (:mod:`callibench.sim.section`);
+* :func:`bounds` and :func:`closed_grid`: a footprint's bounding box, and its occupancy grid
+  marked, dilated and eroded in one call (OpenCV's ``dilate``/``erode`` results on a binary
+  grid, the same cells, without two library calls and their temporaries per frame).
 
 Without numba (or with ``CALLIBENCH_NUMBA=0``) :data:`AVAILABLE` is False and the simulator
 runs its numpy path. The first call compiles (a few seconds), cached beside this module.
@@ -30,7 +33,7 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels", "mark_cells"]
+__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels", "mark_cells", "bounds", "closed_grid"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
@@ -161,14 +164,83 @@ def _mark_cells(c, lo0, lo1, inv, margin, occ):  # pragma: no cover
         occ[iy + margin, ix + margin] = 255
 
 
+def _bounds(c):  # pragma: no cover
+    lo0, lo1, hi0, hi1 = c[0, 0], c[1, 0], c[0, 0], c[1, 0]
+    for i in range(1, c.shape[1]):
+        x, y = c[0, i], c[1, i]
+        if x < lo0:
+            lo0 = x
+        if x > hi0:
+            hi0 = x
+        if y < lo1:
+            lo1 = y
+        if y > hi1:
+            hi1 = y
+    return np.float64(lo0), np.float64(lo1), np.float64(hi0), np.float64(hi1)
+
+
+def _row_distance(g, value):  # pragma: no cover
+    """Per cell of g (H, W) uint8, the column distance (uint8, at most 255) to the nearest cell
+    of its row equal to ``value`` (0 or 255); 255 where the row has none."""
+    H, W = g.shape
+    d = np.empty((H, W), dtype=np.uint8)
+    for y in range(H):
+        last = -255
+        for x in range(W):
+            if g[y, x] == value:
+                last = x
+            d[y, x] = min(x - last, 255)
+        last = W + 255
+        for x in range(W - 1, -1, -1):
+            if g[y, x] == value:
+                last = x
+            if last - x < d[y, x]:
+                d[y, x] = last - x
+    return d
+
+
+def _closed_grid(c, lo0, lo1, inv, margin, H, W, a_dil, a_ero):  # pragma: no cover
+    occ = np.zeros((H, W), dtype=np.uint8)
+    _mark_cells(c, lo0, lo1, inv, margin, occ)
+    # Dilation by a disc whose row dy - R spans columns -a[dy]..a[dy]: a cell is set when some
+    # kernel row's span reaches a set cell of that row (cells outside the grid are unset).
+    d = _row_distance(occ, 255)
+    R = (a_dil.shape[0] - 1) // 2
+    dil = np.zeros((H, W), dtype=np.uint8)
+    for y in range(H):
+        for k in range(max(0, R - y), min(a_dil.shape[0], H + R - y)):
+            yy = y + k - R
+            a = np.uint8(a_dil[k])
+            for x in range(W):
+                dil[y, x] |= np.uint8(255) if d[yy, x] <= a else np.uint8(0)
+    if a_ero.shape[0] == 0:
+        return dil
+    # Erosion: a cell stays set unless some kernel row's span reaches an unset cell (cells
+    # outside the grid count as set, OpenCV's default border for erode).
+    d = _row_distance(dil, 0)
+    R = (a_ero.shape[0] - 1) // 2
+    ero = np.full((H, W), 255, dtype=np.uint8)
+    for y in range(H):
+        for k in range(max(0, R - y), min(a_ero.shape[0], H + R - y)):
+            yy = y + k - R
+            a = np.uint8(a_ero[k])
+            for x in range(W):
+                ero[y, x] &= np.uint8(0) if d[yy, x] <= a else np.uint8(255)
+    return ero
+
+
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
     _integrate_c = _jit(_integrate)
     _contact_pass_c = _jit(_contact_pass)
     _filter_levels_c = _jit(_filter_levels)
-    _mark_cells_c = _jit(_mark_cells)
+    _mark_cells = _jit(_mark_cells)
+    _mark_cells_c = _mark_cells
+    _row_distance = _jit(_row_distance)
+    _bounds_c = _jit(_bounds)
+    _closed_grid_c = _jit(_closed_grid)
 else:  # pragma: no cover
-    _integrate_c = _contact_pass_c = _filter_levels_c = _mark_cells_c = None
+    _integrate_c = _contact_pass_c = _filter_levels_c = _mark_cells_c = _bounds_c = _closed_grid_c = None
 
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
@@ -223,3 +295,20 @@ def mark_cells(c: np.ndarray, lo0: float, lo1: float, inv: float, margin: int, o
     (floor((y - lo1) inv) + margin, floor((x - lo0) inv) + margin) of ``occ`` (H, W) uint8 is
     set to 255, with :func:`callibench.sim.section.footprint_outline`'s float64 expressions."""
     _mark_cells_c(c, lo0, lo1, inv, margin, occ)
+
+
+def bounds(c: np.ndarray) -> tuple[float, float, float, float]:
+    """The bounding box (lo_x, lo_y, hi_x, hi_y) mm, as float64, of points c (2, n), n >= 1
+    (float32 or float64; finite): the values of ``c.min(axis=1)`` / ``c.max(axis=1)``."""
+    return _bounds_c(c)
+
+
+def closed_grid(c: np.ndarray, lo0: float, lo1: float, inv: float, margin: int, H: int, W: int,
+                a_dil: np.ndarray, a_ero: np.ndarray) -> np.ndarray:
+    """A footprint's closed occupancy grid (H, W) uint8 (0 / 255): the cells of particles c
+    (2, n) mm marked as :func:`mark_cells` does, then dilated and eroded by symmetric convex
+    structuring elements given per row: a_dil (2 R + 1,) int32 holds the half-width of the
+    dilation kernel's row dy = k - R (its set columns -a..a), 0 <= a < 255, a_ero
+    likewise for the erosion (length 0: no erosion). Equal to ``cv2.dilate`` then
+    ``cv2.erode`` with those kernels and OpenCV's default constant borders."""
+    return _closed_grid_c(c, float(lo0), float(lo1), float(inv), int(margin), int(H), int(W), a_dil, a_ero)

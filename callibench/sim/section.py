@@ -11,6 +11,7 @@ contour, so the result is always one closed curve.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import cv2
@@ -54,16 +55,21 @@ def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
         raise ValueError(f"contact particles must have shape (n, 2) with n >= 1, got {xy.shape}")
     if kernels.AVAILABLE:
-        # The grid placement compiled (:func:`~callibench.sim.kernels.mark_cells`): the same
-        # cells from the same float64 expressions, without the float64 copies.
+        # Compiled: the bounding box, then the grid marked, dilated and eroded in one call
+        # (:func:`~callibench.sim.kernels.closed_grid`, the same cells as the OpenCV calls of
+        # :func:`_trace`), with the layout's arithmetic on Python floats (the same float64
+        # operations as on numpy scalars, without their overhead).
         c = xy.T  # (2, n), contiguous for the simulator's contact particles
-        lo = c.min(axis=1).astype(np.float64)  # exact: min commutes with the float64 cast
-        hi = c.max(axis=1).astype(np.float64)
-        h = max(float(params.grid_mm), float(np.max(hi - lo)) / 400.0)
-        r_splat, r_close, margin, W, H = _layout(lo, hi, h, params)
+        lo0, lo1, hi0, hi1 = kernels.bounds(c)  # exact: min/max commute with the float64 cast
+        h = max(float(params.grid_mm), max(hi0 - lo0, hi1 - lo1) / 400.0)
+        r_splat, r_close, margin, W, H = _layout_f(lo0, lo1, hi0, hi1, h, params)
+        a_dil, a_ero = _row_spans(r_splat + r_close), _row_spans(r_close)
+        if a_dil is not None and a_ero is not None:
+            occ = kernels.closed_grid(c, lo0, lo1, 1.0 / h, margin, H, W, a_dil, a_ero)
+            return _outline(occ, np.array([lo0, lo1]), h, margin, params)
         occ = np.zeros((H, W), dtype=np.uint8)
-        kernels.mark_cells(c, float(lo[0]), float(lo[1]), 1.0 / h, margin, occ)
-        return _trace(occ, lo, h, r_splat, r_close, margin, params)
+        kernels.mark_cells(c, lo0, lo1, 1.0 / h, margin, occ)
+        return _trace(occ, np.array([lo0, lo1]), h, r_splat, r_close, margin, params)
     xy = xy.astype(np.float64, copy=False)
     # Component-major copy: min/max along contiguous rows is several times faster than
     # along axis 0 of an (n, 2) array.
@@ -95,6 +101,40 @@ def _layout(lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> tu
     return r_splat, r_close, margin, W, H
 
 
+def _layout_f(lo0: float, lo1: float, hi0: float, hi1: float, h: float,
+              params: BrushParams) -> tuple[int, int, int, int, int]:
+    """:func:`_layout` on Python floats (the bounds lo = (lo0, lo1), hi = (hi0, hi1) mm)."""
+    close_mm = max(params.close_radius_mm, 0.6 * params.segment_mm)
+    r_splat = max(1, int(round(params.splat_radius_mm / h)))
+    r_close = int(round(close_mm / h))
+    margin = r_splat + r_close + 2
+    W = int(math.floor((hi0 - lo0) / h)) + 2 * margin + 2
+    H = int(math.floor((hi1 - lo1) / h)) + 2 * margin + 2
+    return r_splat, r_close, margin, W, H
+
+
+@lru_cache(maxsize=64)
+def _row_spans(radius_px: int) -> np.ndarray | None:
+    """The disc of :func:`_disc` row by row: (2 r + 1,) int32 half-widths a (row k spans
+    columns r - a .. r + a), (0,) for r = 0 (no kernel); None when the kernel is not of that
+    symmetric form with every row set, or r >= 255 (then the OpenCV calls are used)."""
+    if radius_px <= 0:
+        return np.zeros(0, dtype=np.int32)
+    if radius_px >= 255:
+        return None
+    k = _disc(radius_px) != 0
+    a = np.full(len(k), -1, dtype=np.int32)
+    for i, row in enumerate(k):
+        cols = np.flatnonzero(row)
+        if len(cols):
+            a[i] = radius_px - cols[0]
+    rebuilt = np.abs(np.arange(len(k)) - radius_px)[None, :] <= a[:, None]
+    if not np.array_equal(rebuilt, k) or not np.array_equal(a, a[::-1]) or a.min() < 0:
+        return None
+    a.setflags(write=False)
+    return a
+
+
 def _trace(occ: np.ndarray, lo: np.ndarray, h: float, r_splat: int, r_close: int, margin: int,
            params: BrushParams) -> np.ndarray:
     """Occupancy grid (H, W) uint8 of cell h mm (255 where a particle falls, its cells offset
@@ -103,6 +143,12 @@ def _trace(occ: np.ndarray, lo: np.ndarray, h: float, r_splat: int, r_close: int
     occ = cv2.dilate(occ, _disc(r_splat + r_close))
     if r_close > 0:
         occ = cv2.erode(occ, _disc(r_close))
+    return _outline(occ, lo, h, margin, params)
+
+
+def _outline(occ: np.ndarray, lo: np.ndarray, h: float, margin: int, params: BrushParams) -> np.ndarray:
+    """Closed footprint grid (H, W) uint8 of cell h mm (cells offset by ``margin``) -> the
+    traced outline (m, 2) mm, m >= 3."""
     found, _ = cv2.findContours(occ, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pieces = [c.reshape(-1, 2) for c in found if len(c) >= 1]
     if len(pieces) == 1:  # the usual case: no areas to compare
