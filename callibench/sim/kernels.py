@@ -161,7 +161,8 @@ def _mark_cells(c, lo0, lo1, inv, margin, occ):  # pragma: no cover
     for i in range(c.shape[1]):
         ix = np.intp((np.float64(c[0, i]) - lo0) * inv)
         iy = np.intp((np.float64(c[1, i]) - lo1) * inv)
-        occ[iy + margin, ix + margin] = 255
+        # The cells are >= 0 (points >= lo): unsigned indices skip the wrap-around test.
+        occ[np.uint64(iy + margin), np.uint64(ix + margin)] = 255
 
 
 def _bounds(c):  # pragma: no cover
@@ -179,53 +180,61 @@ def _bounds(c):  # pragma: no cover
     return np.float64(lo0), np.float64(lo1), np.float64(hi0), np.float64(hi1)
 
 
-def _row_distance(g, value):  # pragma: no cover
-    """Per cell of g (H, W) uint8, the column distance (uint8, at most 255) to the nearest cell
-    of its row equal to ``value`` (0 or 255); 255 where the row has none."""
+def _row_runs(g, a_max, pad, both):  # pragma: no cover
+    """Horizontal runs of g (H, W) uint8 (0 / 255): r[a, y, a_max + x] is the OR (``both`` False)
+    or the AND (True) of g[y, x - a .. x + a], a = 0..a_max, cells beyond the grid's columns
+    taken as ``pad``. Returns r (a_max + 1, H, W + 2 a_max)."""
     H, W = g.shape
-    d = np.empty((H, W), dtype=np.uint8)
-    for y in range(H):
-        last = -255
-        for x in range(W):
-            if g[y, x] == value:
-                last = x
-            d[y, x] = min(x - last, 255)
-        last = W + 255
-        for x in range(W - 1, -1, -1):
-            if g[y, x] == value:
-                last = x
-            if last - x < d[y, x]:
-                d[y, x] = last - x
-    return d
+    Wp = W + 2 * a_max
+    r = np.full((a_max + 1, H, Wp), pad, dtype=np.uint8)
+    r[0, :, a_max : a_max + W] = g
+    base = r[0]
+    for a in range(1, a_max + 1):
+        prev, cur = r[a - 1], r[a]
+        for y in range(H):
+            # Unsigned indices: no negative-index wrap-around test, so the loops vectorise.
+            b, p, q = base[y], prev[y], cur[y]
+            o, lft, rgt = np.uint64(a_max), np.uint64(a_max - a), np.uint64(a_max + a)
+            if both:
+                for x in range(W):
+                    u = np.uint64(x)
+                    q[o + u] = p[o + u] & b[lft + u] & b[rgt + u]
+            else:
+                for x in range(W):
+                    u = np.uint64(x)
+                    q[o + u] = p[o + u] | b[lft + u] | b[rgt + u]
+    return r
 
 
 def _closed_grid(c, lo0, lo1, inv, margin, H, W, a_dil, a_ero):  # pragma: no cover
     occ = np.zeros((H, W), dtype=np.uint8)
     _mark_cells(c, lo0, lo1, inv, margin, occ)
-    # Dilation by a disc whose row dy - R spans columns -a[dy]..a[dy]: a cell is set when some
-    # kernel row's span reaches a set cell of that row (cells outside the grid are unset).
-    d = _row_distance(occ, 255)
+    # Dilation by a disc whose row k (dy = k - R) spans columns -a[k]..a[k]: the OR over its
+    # rows of the row-shifted horizontal runs (cells outside the grid are unset).
+    A = a_dil.max()
+    run = _row_runs(occ, A, np.uint8(0), False)
     R = (a_dil.shape[0] - 1) // 2
     dil = np.zeros((H, W), dtype=np.uint8)
     for y in range(H):
         for k in range(max(0, R - y), min(a_dil.shape[0], H + R - y)):
-            yy = y + k - R
-            a = np.uint8(a_dil[k])
+            ka, ky, yu, o = np.uint64(a_dil[k]), np.uint64(y + k - R), np.uint64(y), np.uint64(A)
             for x in range(W):
-                dil[y, x] |= np.uint8(255) if d[yy, x] <= a else np.uint8(0)
+                u = np.uint64(x)
+                dil[yu, u] |= run[ka, ky, o + u]
     if a_ero.shape[0] == 0:
         return dil
-    # Erosion: a cell stays set unless some kernel row's span reaches an unset cell (cells
-    # outside the grid count as set, OpenCV's default border for erode).
-    d = _row_distance(dil, 0)
+    # Erosion: the AND over the kernel's rows (cells outside the grid count as set, OpenCV's
+    # default border for erode).
+    A = a_ero.max()
+    run = _row_runs(dil, A, np.uint8(255), True)
     R = (a_ero.shape[0] - 1) // 2
     ero = np.full((H, W), 255, dtype=np.uint8)
     for y in range(H):
         for k in range(max(0, R - y), min(a_ero.shape[0], H + R - y)):
-            yy = y + k - R
-            a = np.uint8(a_ero[k])
+            ka, ky, yu, o = np.uint64(a_ero[k]), np.uint64(y + k - R), np.uint64(y), np.uint64(A)
             for x in range(W):
-                ero[y, x] &= np.uint8(0) if d[yy, x] <= a else np.uint8(255)
+                u = np.uint64(x)
+                ero[yu, u] &= run[ka, ky, o + u]
     return ero
 
 
@@ -236,7 +245,7 @@ if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _filter_levels_c = _jit(_filter_levels)
     _mark_cells = _jit(_mark_cells)
     _mark_cells_c = _mark_cells
-    _row_distance = _jit(_row_distance)
+    _row_runs = _jit(_row_runs)
     _bounds_c = _jit(_bounds)
     _closed_grid_c = _jit(_closed_grid)
 else:  # pragma: no cover
@@ -308,7 +317,7 @@ def closed_grid(c: np.ndarray, lo0: float, lo1: float, inv: float, margin: int, 
     """A footprint's closed occupancy grid (H, W) uint8 (0 / 255): the cells of particles c
     (2, n) mm marked as :func:`mark_cells` does, then dilated and eroded by symmetric convex
     structuring elements given per row: a_dil (2 R + 1,) int32 holds the half-width of the
-    dilation kernel's row dy = k - R (its set columns -a..a), 0 <= a < 255, a_ero
+    dilation kernel's row dy = k - R (its set columns -a..a, a >= 0), a_ero
     likewise for the erosion (length 0: no erosion). Equal to ``cv2.dilate`` then
     ``cv2.erode`` with those kernels and OpenCV's default constant borders."""
     return _closed_grid_c(c, float(lo0), float(lo1), float(inv), int(margin), int(H), int(W), a_dil, a_ero)

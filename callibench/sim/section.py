@@ -117,11 +117,9 @@ def _layout_f(lo0: float, lo1: float, hi0: float, hi1: float, h: float,
 def _row_spans(radius_px: int) -> np.ndarray | None:
     """The disc of :func:`_disc` row by row: (2 r + 1,) int32 half-widths a (row k spans
     columns r - a .. r + a), (0,) for r = 0 (no kernel); None when the kernel is not of that
-    symmetric form with every row set, or r >= 255 (then the OpenCV calls are used)."""
+    symmetric form with every row set (then the OpenCV calls are used)."""
     if radius_px <= 0:
         return np.zeros(0, dtype=np.int32)
-    if radius_px >= 255:
-        return None
     k = _disc(radius_px) != 0
     a = np.full(len(k), -1, dtype=np.int32)
     for i, row in enumerate(k):
