@@ -16,6 +16,18 @@ import pytest
 os.environ.setdefault("CALLIBENCH_WORKERS", "1")
 
 
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test (tiny models gain nothing from more, and CPU-side numbers stay
+    the same on any machine); the previous thread count is restored after."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def tiny_brush():
     """A 48-bristle brush (10 particles each, 2 kinematic): /s renders in well under a second."""

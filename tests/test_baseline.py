@@ -26,12 +26,7 @@ TINY = CharConfig(name="tiny", image_px=32, output="centerline", widths=(8, 16),
                   detail_level=0, n_heads=2, n_layers=1, dim_ff=32)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _two_strokes() -> Centerline:

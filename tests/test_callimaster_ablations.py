@@ -24,12 +24,7 @@ from callibench.canvas import Canvas
 from callibench.trajectory import Centerline, Trajectory
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _tiny(**kw) -> CharConfig:

@@ -21,12 +21,7 @@ TINY = CharConfig(name="tiny", image_px=32, widths=(8, 16), depths=(1, 1), d_mod
 ANCH = CharConfig(**{**TINY.to_dict(), "widths": (8, 16), "depths": (1, 1), "position": "anchored"})
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _sharp_anchor(side: int, d: int = 16) -> SoftArgmaxAnchor:

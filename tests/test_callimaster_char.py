@@ -31,13 +31,7 @@ TINY = CharConfig(name="tiny", image_px=32, widths=(8, 16), depths=(1, 1), d_mod
                   n_layers=1, dim_ff=32)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread (a shared machine: more threads than free cores slow these tiny models a lot)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def _char_image(px: int = 64) -> np.ndarray:

@@ -10,20 +10,10 @@ import numpy as np
 import pytest
 
 from callibench.sim import BrushParams, kernels, simulate, simulate_batch
-from callibench.sim.scenes import static_press, straight_stroke
 
-from test_sim_fast import CANVAS, MEDIUM, bent_lift, two_strokes_long_air
+from test_sim_fast import CANVAS, MEDIUM, SCENES
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not installed (or CALLIBENCH_NUMBA=0)")
-
-SCENES = {
-    "straight": lambda: straight_stroke(2.0, n_frames=200, tilt=0.3, tilt_dir=1.0),
-    "deep_tilted": lambda: straight_stroke(5.0, n_frames=160, tilt=0.9, tilt_dir=2.0, roll=0.4),
-    "nearly_parallel": lambda: straight_stroke(1.0, n_frames=120, tilt=np.radians(80.0)),
-    "press": lambda: static_press(3.0, tilt=0.2),
-    "long_air": two_strokes_long_air,
-    "bent_lift": bent_lift,
-}
 
 
 def _same(a, b) -> None:

@@ -6,23 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from callibench.canvas import Canvas
 from callibench.eval.fidelity import fidelity_summary
-from callibench.eval.table1 import SURROGATE_CHECKPOINTS, ForwardModel, ForwardProtocol, make_models, run_table1
+from callibench.eval.table1 import SURROGATE_CHECKPOINTS, make_models, run_table1
 from callibench.hashing import file_sha256
-from callibench.trajectory import Trajectory
 
-
-def _disc_model(name: str, radius_mm: float) -> ForwardModel:
-    """A fast stand-in forward model: a disc at the first pressed frame's tip."""
-
-    def render(traj: Trajectory, canvas: Canvas) -> np.ndarray:
-        v, u = np.mgrid[0 : canvas.px, 0 : canvas.px] + 0.5
-        x, y = u * canvas.mm_per_px, canvas.size_mm - v * canvas.mm_per_px
-        k = int(np.argmax(traj.pos[:, 2] < 0))
-        return (np.hypot(x - traj.pos[k, 0], y - traj.pos[k, 1]) < radius_mm).astype(np.float32)
-
-    return ForwardModel(name, "test", ForwardProtocol(name, None, {"r": radius_mm}), render)
+from test_forward_table1 import _disc_model  # the fast stand-in forward model
 
 
 def test_a_named_surrogate_line_is_paired_with_the_teacher_under_its_own_name(tmp_path):
