@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import torch
 
 from callibench.baselines.callimaster.character import CharacterPredictor, CharConfig, count_parameters
 from callibench.baselines.callimaster.train_char import load_char_settings
+
+from _timing import best_seconds
 
 
 def step_seconds(cfg: CharConfig, batch: int, repeat: int) -> float:
@@ -27,17 +28,15 @@ def step_seconds(cfg: CharConfig, batch: int, repeat: int) -> float:
     model = CharacterPredictor(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     x = torch.rand(batch, cfg.in_channels, cfg.image_px, cfg.image_px)
-    best = float("inf")
-    for i in range(repeat + 1):
-        t0 = time.perf_counter()
+
+    def step() -> None:
         out = model(x)
         loss = out["u"].square().mean() + out["contact_logit"].square().mean() + out["phase_logit"].square().mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if i:  # the first is a warm-up
-            best = min(best, time.perf_counter() - t0)
-    return best
+
+    return best_seconds(step, repeat, warmup=1)
 
 
 def main() -> None:

@@ -34,20 +34,12 @@ import argparse
 import contextlib
 import json
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-
-def _timeit(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+from _timing import best_seconds
 
 
 @contextlib.contextmanager
@@ -105,7 +97,7 @@ def step_cost(batch: int, frames: int, repeat: int) -> None:
                 opt.step()
 
             with _scan(model, scan):
-                t = _timeit(one, repeat)
+                t = best_seconds(one, repeat)
             rows[f"{name}_{scan}"] = t
             print(f"Stage I step, {name} ({cfg.n_blocks} blocks, width {cfg.d_model}), scan {scan}: {t:.3f} s "
                   f"(batch {batch} x {frames} frames)", flush=True)
@@ -195,16 +187,16 @@ def main() -> None:
                 o = model(pos, quat)
                 render_states(o["c"], o["mu"], o["sigma"], o["F"], canvas, reference)
 
-        t_sim_states = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=False), 1)
-        t_sim_ink = _timeit(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=True), 1)
-        t_s = _timeit(sur_states, args.repeat)
-        t_i = _timeit(sur_ink, args.repeat)
-        t_i_ref = _timeit(sur_ink_ref, args.repeat)
-        t_fb_ref = _timeit(lambda: sur_fb(reference), args.repeat)
+        t_sim_states = best_seconds(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=False), 1)
+        t_sim_ink = best_seconds(lambda: simulate_batch(trajs[sl], params, canvas, 0, ink=True), 1)
+        t_s = best_seconds(sur_states, args.repeat)
+        t_i = best_seconds(sur_ink, args.repeat)
+        t_i_ref = best_seconds(sur_ink_ref, args.repeat)
+        t_fb_ref = best_seconds(lambda: sur_fb(reference), args.repeat)
         # Today's forward model before the native kernels: torch renderer and the chunked torch scan.
         with _scan(model, "sequential"):
-            t_fb_old = _timeit(lambda: sur_fb(reference), args.repeat)
-        t_fb = {px: _timeit(lambda: sur_fb(RasterSettings(), px), args.repeat) for px in args.train_px}
+            t_fb_old = best_seconds(lambda: sur_fb(reference), args.repeat)
+        t_fb = {px: best_seconds(lambda: sur_fb(RasterSettings(), px), args.repeat) for px in args.train_px}
         r = {
             "sim_states_s": t_sim_states / B, "sur_states_s": t_s / B, "ratio_states": t_sim_states / t_s,
             "sim_ink_s": t_sim_ink / B, "sur_ink_s": t_i / B, "ratio_ink": t_sim_ink / t_i,

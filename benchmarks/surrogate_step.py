@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import torch
 
 from callibench.contact import STATE_DIM
 from callibench.forward.surrogate import CONFIGS, ContactSurrogate, surrogate_loss
+
+from _timing import best_seconds
 
 
 def make_batch(batch: int, frames: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
@@ -39,16 +40,14 @@ def step_seconds(name: str, batch: tuple[torch.Tensor, ...], repeat: int) -> flo
     model = ContactSurrogate(CONFIGS[name])
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     pos, quat, states, mask = batch
-    best = float("inf")
-    for i in range(repeat + 1):
-        t0 = time.perf_counter()
+
+    def step() -> None:
         loss = surrogate_loss(model(pos, quat), states, mask)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
-        if i:  # the first is a warm-up
-            best = min(best, time.perf_counter() - t0)
-    return best
+
+    return best_seconds(step, repeat, warmup=1)
 
 
 def main() -> None:
