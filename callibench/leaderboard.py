@@ -28,7 +28,7 @@ Layouts (:func:`build_tables`):
   ``reachability``, ``limit_violations``; ``arm`` and ``control_rate_hz`` label the line.
 * Table V, ablations: the /s lines on ``collected`` of the methods in :data:`TABLE_V_METHODS`
   (CalliMaster and its variants with one ingredient removed) with mIoU, clDice, PSNR, Enc and
-  boundary-F; built only where a variant has a line beside the full method.
+  boundary-F; built only for a dataset where at least two of those methods have lines.
 * All metrics: every /m and /s line of each (dataset, split), every metric with a value.
 
 Arrows give the direction (↑ higher is better, ↓ lower), the best method value of each
@@ -400,11 +400,9 @@ def build_tables(summary: Sequence[GroupSummary]) -> list[Table]:
         lambda ls: _present(ls, paper_metrics_of_kind("image"))
         + [_robot_column(f) for f in ROBOT_FIELDS if any(f"robot.{f}" in g.stats for g in ls)])
     ablations = [g for g in ink if g.split == "collected" and g.protocol == "s" and g.method in TABLE_V_METHODS]
-    by_split: dict[tuple[str, str], list[GroupSummary]] = {}
-    for g in ablations:
-        by_split.setdefault((g.dataset, g.split), []).append(g)
-    # Only where a variant stands beside something to compare it with (the full method or another variant).
-    ablations = [g for ls in by_split.values() if len({x.method for x in ls}) > 1 for g in ls]
+    # Only on a dataset where two of these methods have lines (something to compare a variant with).
+    compared = {ds for ds in {g.dataset for g in ablations} if len({g.method for g in ablations if g.dataset == ds}) > 1}
+    ablations = [g for g in ablations if g.dataset in compared]
     tables += _per_split_tables("V", "Table V. Ablations of CalliMaster (/s)", ablations,
                                 lambda ls: _present(ls, TABLE_V_COLUMNS))
     # Never empty: a line whose every sample failed still shows its counts.
