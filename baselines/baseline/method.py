@@ -37,8 +37,8 @@ __all__ = ["BaselineMethod", "CELL_MM"]
 HERE = Path(__file__).resolve().parent
 CONFIG_NAME = "small-anchored"
 CELL_MM = 80.0  # side of the training cell (the default canvas the font targets were made on), mm
-METHOD_VERSION = "2"  # of CONFIG_NAME
 CONFIG_VERSIONS = {"small": "1", "small-anchored": "2"}  # method version of each config's checkpoint (v1: session 4)
+METHOD_VERSION = CONFIG_VERSIONS[CONFIG_NAME]
 
 
 class BaselineMethod(Method):
