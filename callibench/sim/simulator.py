@@ -36,8 +36,9 @@ from .air import AIR_RELAX_TOL_MM, AirModel, UpperLevels
 from .brush import BrushGeometry, make_brush
 from .ink import InkAccumulator, frame_exposure
 from .params import BrushParams
+from . import reference_section
 from .reference import W_SATURATION, run_particles_reference, unit2
-from .section import footprint_contour, footprint_contours
+from .section import footprint_contours
 
 __all__ = ["SimResult", "simulate", "simulate_batch", "prepare_poses", "ENGINES", "AIR_MODES"]
 
@@ -567,7 +568,8 @@ def simulate_batch(
             (12 bytes per particle per frame: 115 MB for the default brush over 384 frames).
         ink: deposit ink (False leaves a blank image; contours and states are still computed).
         engine: "fast" (default) or "reference", the loop that rendered the committed /s rows
-            (:mod:`callibench.sim.reference`, every frame integrated; ``air`` does not apply).
+            (:mod:`callibench.sim.reference`, every frame integrated; ``air`` does not apply),
+            its footprints frame by frame with the frozen code of :mod:`~callibench.sim.reference_section`.
             Kept so that both can be compared and timed in one process.
         air: for the fast engine, "cheap" (default) runs frames with the relaxed tuft well
             above the paper in closed form (:mod:`callibench.sim.air`, the same motion up to
@@ -617,9 +619,9 @@ def simulate_batch(
         exposure = frame_exposure(tr.t)
         t0 = time.perf_counter()
         on = np.flatnonzero(has)
-        if engine == "reference":  # frame by frame, as the committed rows were rendered
+        if engine == "reference":  # frame by frame with the frozen code of the start
             for t in on:
-                contours[t] = footprint_contour(contact_xy[b][t], params)
+                contours[t] = reference_section.footprint_contour(contact_xy[b][t], params)
         elif len(on):  # the canonical layout of all frames at once (equal to float rounding)
             contours[on] = footprint_contours([contact_xy[b][t] for t in on], params)
         t1 = time.perf_counter()
