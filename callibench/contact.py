@@ -249,7 +249,14 @@ def canonicalize_contours(contours: list[np.ndarray] | tuple[np.ndarray, ...], n
     slope[~live[..., 0]] = 0.0
     out = slope * (target - x0)[..., None] + y0
     out[per <= 0.0] = pts[start[per <= 0.0]][:, None, :]
-    # 6. Roll so that point 0 has the smallest |polar angle| about the mean of the n points.
+    return _roll_to_polar_start(out)
+
+
+def _roll_to_polar_start(out: np.ndarray) -> np.ndarray:
+    """Step 6 of :func:`canonicalize_contours`: resampled contours (C, n, 2) mm rolled so that
+    point 0 has the smallest |polar angle| about the mean of the n points (unrolled where all
+    points coincide)."""
+    C, n = out.shape[:2]
     dd = out - out.mean(axis=1, keepdims=True)
     k = np.argmin(np.abs(np.arctan2(dd[..., 1], dd[..., 0])), axis=1)
     k[~np.any(np.abs(dd) > 0, axis=(1, 2))] = 0

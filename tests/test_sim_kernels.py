@@ -132,3 +132,105 @@ def test_closed_grid_is_opencvs_dilate_then_erode() -> None:
         got = kernels.closed_grid(pts, 0.0, 0.0, 1.0, 0, H, W, _row_spans(rd), _row_spans(re))
         assert np.array_equal(got, ref), (H, W, rd, re)
     assert kernels.bounds(pts) == tuple(np.float64(v) for v in (*pts.min(axis=1), *pts.max(axis=1)))
+
+
+# ---------------------------------------------------------------------------- footprint layout
+
+
+def _polygons() -> list[np.ndarray]:
+    """Closed contours of every kind the layout handles: both orientations, self-intersecting,
+    repeated vertices, over 128 and over 256 points (numpy's pairwise sums split them), one
+    point, two points, all points equal (zero perimeter), integer-valued cells, and C shapes
+    opening towards +x whose +x ray from the perimeter centroid crosses no edge."""
+    rng = np.random.default_rng(11)
+    polys = []
+    for i in range(160):
+        m = int(rng.choice([3, 5, 8, 9, 17, 64, 129, 130, 257, 600]))
+        a = np.sort(rng.uniform(0, 2 * np.pi, m))
+        r = rng.uniform(0.05, 6.0) * (1 + 0.35 * rng.standard_normal(m))
+        p = np.stack([r * np.cos(a), r * np.sin(a)], -1) + rng.uniform(-60, 60, 2)
+        if i % 2:
+            p = p[::-1]
+        if i % 7 == 0:
+            p = np.repeat(p, 2, axis=0)
+        if i % 5 == 0:
+            p = np.round(p / 0.08) * 0.08 + 0.04
+        polys.append(p)
+    polys += [np.array([[1.0, 2.0]]), np.array([[0.0, 0.0], [1.0, 0.5]]), np.full((6, 2), 3.25)]
+    for width in (0.3, 1.0):  # C shapes: an arc from 40 to 320 degrees, outer then inner edge
+        t = np.linspace(np.radians(40), np.radians(320), 60)
+        outer = np.stack([np.cos(t), np.sin(t)], -1) * 5.0
+        inner = (np.stack([np.cos(t), np.sin(t)], -1) * (5.0 - width))[::-1]
+        polys.append(np.concatenate([outer, inner]) + np.array([10.0, -4.0]))
+    return polys
+
+
+def test_compiled_layout_is_canonicalize_contours_bit_for_bit() -> None:
+    from callibench.contact import canonicalize_contours
+    from callibench.sim.section import canonical_layout
+
+    polys = _polygons()
+    pts = np.concatenate(polys)
+    m = np.array([len(p) for p in polys])
+    P, centre, i_ray, _ = kernels.canon_prepare(pts, np.cumsum(m) - m, m)
+    assert (i_ray < 0).sum() >= 2  # the C shapes take the polar-angle fallback
+    ref = canonicalize_contours(polys)
+    assert canonical_layout(pts, m).tobytes() == ref.tobytes()
+    # Contour by contour too (no state carried from one contour to the next but the search gap).
+    for k in (0, 7, len(polys) - 1):
+        assert canonical_layout(polys[k], [len(polys[k])]).tobytes() == ref[k : k + 1].tobytes()
+    with pytest.raises(ValueError, match="non-finite"):
+        canonical_layout(np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 0.0]]), [3])
+    with pytest.raises(ValueError, match="sum"):
+        canonical_layout(pts, m[:-1])
+
+
+def test_compiled_polar_roll_is_numpys_with_ties_and_wide_angles() -> None:
+    from callibench.contact import _roll_to_polar_start
+
+    n = 128
+    rng = np.random.default_rng(2)
+    out = rng.normal(0, 1, (50, n, 2)) + rng.uniform(-30, 30, (50, 1, 2))
+    sym = np.linspace(0, 2 * np.pi, n, endpoint=False) + np.pi / n  # pairs at +-theta: ties
+    out[0] = np.stack([np.cos(sym), np.sin(sym)], -1)
+    out[1] = 7.0  # all points at the mean: no roll
+    wide = np.radians(np.repeat([60.0, 180.0, 300.0], [43, 42, 43]))  # smallest angle 60 degrees
+    out[2] = np.stack([np.cos(wide), np.sin(wide)], -1) * np.linspace(1, 2, n)[:, None]
+    out[3, :, 1] = 0.5  # every point on one horizontal line: many angles exactly 0 or pi
+    t = np.minimum(np.arange(n), n - np.arange(n)) / 64.0  # a segment there and back: two points
+    out[4] = t[:, None] * [1.0, 0.5]  # exactly at the mean (atan2(0, 0) = 0 beats every other angle)
+    got = kernels.roll_to_polar_start(out)
+    assert got.tobytes() == _roll_to_polar_start(out).tobytes()
+    assert np.array_equal(got[1], out[1])
+
+
+def test_compiled_footprints_are_the_numpy_paths(monkeypatch) -> None:
+    from callibench.sim import section
+
+    rng = np.random.default_rng(9)
+    prm = BrushParams()
+    clouds = []
+    for i in range(40):
+        n = int(rng.integers(1, 3000))
+        kind = i % 5
+        if kind == 0:
+            xy = rng.normal(0, 1.5, (n, 2))
+        elif kind == 1:  # two pieces: the larger one or the hull
+            xy = np.concatenate([rng.normal(0, 0.4, (n, 2)), rng.normal(rng.uniform(1.5, 4), 0.4, (n // 3 + 1, 2))])
+        elif kind == 2:  # one or two cells
+            xy = rng.uniform(0, 0.1, (min(n, 3), 2))
+        elif kind == 3:  # wider than 400 cells: a coarser grid
+            xy = rng.uniform(0, 40.0, (n, 2))
+        else:
+            xy = rng.normal(0, 0.8, (n, 2)) * [3.0, 0.5]
+        clouds.append((xy + rng.uniform(-60, 60, 2)).astype(np.float32))
+    clouds += [c.T.copy().T for c in clouds[:5]]  # strided (n, 2) views, as the simulator's
+    fast = section.footprint_contours(clouds, prm)
+    pts, m = section._outlines(clouds, prm)
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    outl = [section.footprint_outline(c, prm) for c in clouds]
+    assert np.array_equal(pts, np.concatenate(outl)) and m.tolist() == [len(o) for o in outl]
+    assert fast.tobytes() == section.footprint_contours(clouds, prm).tobytes()
+    monkeypatch.setattr(kernels, "AVAILABLE", True)
+    with pytest.raises(ValueError, match="n >= 1"):
+        section.footprint_contours([clouds[0], np.zeros((0, 2), np.float32)], prm)

@@ -33,7 +33,8 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels", "mark_cells", "bounds", "closed_grid"]
+__all__ = ["AVAILABLE", "integrate", "contact_pass", "filter_levels", "mark_cells", "bounds", "closed_grid",
+           "canon_prepare", "canon_resample", "roll_to_polar_start", "footprint_grid"]
 
 try:  # pragma: no cover - depends on the environment
     import numba
@@ -238,6 +239,238 @@ def _closed_grid(c, lo0, lo1, inv, margin, H, W, a_dil, a_ero):  # pragma: no co
     return ero
 
 
+
+def _pairwise_sum(a, lo, hi):  # pragma: no cover
+    """numpy's pairwise sum of a[lo:hi] (``pairwise_sum`` of its float add loop: blocks of up
+    to 128 with eight accumulators, halves at multiples of 8 above that), the same bits."""
+    n = hi - lo
+    if n < 8:
+        res = 0.0
+        for i in range(lo, hi):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+        i = lo + 8
+        end = hi - n % 8
+        while i < end:
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < hi:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(a, lo, lo + n2) + _pairwise_sum(a, lo + n2, hi)
+
+
+def _segment_sum(a, lo, hi):  # pragma: no cover
+    """``np.add.reduceat``'s sum of one segment a[lo:hi], hi > lo: the first element plus the
+    pairwise sum of the rest."""
+    if hi - lo == 1:
+        return a[lo]
+    return a[lo] + _pairwise_sum(a, lo + 1, hi)
+
+
+def _canon_prepare(pts, start, m, P, centre, i_ray, f_ray):  # pragma: no cover
+    C = start.shape[0]
+    nmax = 1
+    for c in range(C):
+        nmax = max(nmax, m[c])
+    buf = np.empty(nmax)
+    b2 = np.empty(nmax)
+    b3 = np.empty(nmax)
+    for c in range(C):
+        s, mc = start[c], m[c]
+        # 1. Counter-clockwise: reverse a contour of negative shoelace area.
+        for i in range(mc):
+            j = s + (i + 1) % mc
+            buf[i] = pts[s + i, 0] * pts[j, 1] - pts[j, 0] * pts[s + i, 1]
+        area = 0.5 * _segment_sum(buf, 0, mc)
+        if area < 0:
+            for i in range(mc):
+                P[s + i, 0] = pts[s + mc - 1 - i, 0]
+                P[s + i, 1] = pts[s + mc - 1 - i, 1]
+        else:
+            for i in range(mc):
+                P[s + i, 0] = pts[s + i, 0]
+                P[s + i, 1] = pts[s + i, 1]
+        # 2. Perimeter centroid from the segment lengths sqrt(dx dx + dy dy).
+        for i in range(mc):
+            j = s + (i + 1) % mc
+            dx = P[j, 0] - P[s + i, 0]
+            dy = P[j, 1] - P[s + i, 1]
+            buf[i] = np.sqrt(dx * dx + dy * dy)
+        total = _segment_sum(buf, 0, mc)
+        if total > 0:
+            for i in range(mc):
+                j = s + (i + 1) % mc
+                b2[i] = (P[s + i, 0] + P[j, 0]) * 0.5 * buf[i]
+                b3[i] = (P[s + i, 1] + P[j, 1]) * 0.5 * buf[i]
+            cx = _segment_sum(b2, 0, mc) / total
+            cy = _segment_sum(b3, 0, mc) / total
+        else:
+            for i in range(mc):
+                b2[i] = P[s + i, 0]
+                b3[i] = P[s + i, 1]
+            cx = _segment_sum(b2, 0, mc) / mc
+            cy = _segment_sum(b3, 0, mc) / mc
+        centre[c, 0], centre[c, 1] = cx, cy
+        # 3. The farthest crossing of the +x ray from the centre (first such edge), if any.
+        best, ib, fb = -np.inf, -1, 0.0
+        for i in range(mc):
+            j = s + (i + 1) % mc
+            d0, d1 = P[s + i, 0] - cx, P[s + i, 1] - cy
+            q0, q1 = P[j, 0] - cx, P[j, 1] - cy
+            if (d1 < 0 and q1 >= 0) or (d1 >= 0 and q1 < 0):
+                dy = q1 - d1
+                f = -d1 / (1.0 if dy == 0 else dy)
+                xc = d0 + f * (q0 - d0)
+                if xc > 0 and xc > best:
+                    best, ib, fb = xc, i, f
+        i_ray[c], f_ray[c] = ib, fb
+
+
+def _canon_resample(P, start, m, i0, f0, n, out):  # pragma: no cover
+    C = start.shape[0]
+    nmax = 1
+    for c in range(C):
+        nmax = max(nmax, m[c])
+    ks = np.empty(nmax + 2)
+    kx = np.empty(nmax + 2)
+    ky = np.empty(nmax + 2)
+    gap = 0.0
+    for c in range(C):
+        s, mc = start[c], m[c]
+        a, b = s + i0[c], s + (i0[c] + 1) % mc
+        fx = P[a, 0] + f0[c] * (P[b, 0] - P[a, 0])
+        fy = P[a, 1] + f0[c] * (P[b, 1] - P[a, 1])
+        # 4.-5. The ring [first, p[i+1], ..., p[i], first], its running arc length and its knots
+        # (the first point and every point after a step > 0).
+        ks[0], kx[0], ky[0] = 0.0, fx, fy
+        nk = 1
+        acc, px, py = 0.0, fx, fy
+        for r in range(1, mc + 2):
+            if r == mc + 1:
+                x, y = fx, fy
+            else:
+                k = s + (i0[c] + r) % mc
+                x, y = P[k, 0], P[k, 1]
+            dx, dy = x - px, y - py
+            step = np.sqrt(dx * dx + dy * dy)
+            acc = acc + step
+            if step > 0:
+                ks[nk], kx[nk], ky[nk] = acc, x, y
+                nk += 1
+            px, py = x, y
+        per = acc
+        if per <= 0.0:
+            for i in range(n):
+                out[c, i, 0], out[c, i, 1] = P[s, 0], P[s, 1]
+        else:
+            # np.interp's arithmetic on knots and targets offset by the running gap of
+            # canonicalize_contours' single search over all contours.
+            dt = per / n
+            j = 0
+            for i in range(n):
+                t = i * dt
+                v = t + gap
+                while j + 1 < nk and ks[j + 1] + gap <= v:
+                    j += 1
+                jj = min(j, max(nk - 2, 0))  # the last knot starts no segment (its clip)
+                x0 = ks[jj]
+                if jj + 1 < nk and ks[jj + 1] > x0:
+                    x1 = ks[jj + 1]
+                    sx = (kx[jj + 1] - kx[jj]) / (x1 - x0)
+                    sy = (ky[jj + 1] - ky[jj]) / (x1 - x0)
+                else:
+                    sx, sy = 0.0, 0.0
+                out[c, i, 0] = sx * (t - x0) + kx[jj]
+                out[c, i, 1] = sy * (t - x0) + ky[jj]
+        gap = gap + (per + 1.0)
+
+
+# A point is a candidate for the smallest |polar angle| when its |dy| / dx is within this
+# relative margin of the smallest: for angles up to 45 degrees that is a margin in the angle of
+# over 6e-8 relative, far beyond any atan2 rounding, so the others cannot win after rounding
+# (points with dx <= 0 are at 90 degrees or more; points exactly at the mean are candidates).
+_POLAR_MARGIN = 1e-7
+
+
+def _polar_candidates(out, counts, idx, ys, xs):  # pragma: no cover
+    C, n, _ = out.shape
+    j = 0
+    for c in range(C):
+        # The mean of the n points as numpy's mean over axis 1 sums them: in order, / n.
+        mx, my = out[c, 0, 0], out[c, 0, 1]
+        for i in range(1, n):
+            mx += out[c, i, 0]
+            my += out[c, i, 1]
+        mx, my = mx / n, my / n
+        rmin = np.inf
+        nonzero = False
+        for i in range(n):
+            dx, dy = out[c, i, 0] - mx, out[c, i, 1] - my
+            if dx != 0 or dy != 0:
+                nonzero = True
+            if dx > 0:
+                r = abs(dy) / dx
+                if r < rmin:
+                    rmin = r
+        if not nonzero:
+            counts[c] = -1  # every point at the mean: no roll
+            continue
+        lim = rmin * (1.0 + _POLAR_MARGIN) + 1e-300 if rmin <= 1.0 else np.inf
+        j0 = j
+        for i in range(n):
+            dx, dy = out[c, i, 0] - mx, out[c, i, 1] - my
+            # A point at the mean has angle 0 (or pi for dx = -0.0): always a candidate.
+            if lim == np.inf or (dx > 0 and abs(dy) / dx <= lim) or (dx == 0 and dy == 0):
+                idx[j], ys[j], xs[j] = i, dy, dx
+                j += 1
+        counts[c] = j - j0
+    return j
+
+
+def _roll_polar(out, counts, idx, ang, res):  # pragma: no cover
+    C, n, _ = out.shape
+    j = 0
+    for c in range(C):
+        k = 0
+        if counts[c] > 0:
+            best = ang[j]
+            k = idx[j]
+            for q in range(j + 1, j + counts[c]):
+                if ang[q] < best:
+                    best, k = ang[q], idx[q]
+            j += counts[c]
+        for i in range(n):
+            src = i + k
+            if src >= n:
+                src -= n
+            res[c, i, 0] = out[c, src, 0]
+            res[c, i, 1] = out[c, src, 1]
+
+
+def _footprint_grid(c, h, margin, a_dil, a_ero, lo):  # pragma: no cover
+    lo0, lo1, hi0, hi1 = _bounds(c)
+    if max(hi0 - lo0, hi1 - lo1) / 400.0 > h:
+        return np.zeros((0, 0), dtype=np.uint8)  # a coarser grid: the caller's general path
+    W = int(np.floor((hi0 - lo0) / h)) + 2 * margin + 2
+    H = int(np.floor((hi1 - lo1) / h)) + 2 * margin + 2
+    lo[0], lo[1] = lo0, lo1
+    return _closed_grid(c, lo0, lo1, 1.0 / h, margin, H, W, a_dil, a_ero)
+
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
     _integrate_c = _jit(_integrate)
@@ -248,8 +481,17 @@ if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _row_runs = _jit(_row_runs)
     _bounds_c = _jit(_bounds)
     _closed_grid_c = _jit(_closed_grid)
+    _pairwise_sum = _jit(_pairwise_sum)
+    _segment_sum = _jit(_segment_sum)
+    _canon_prepare_c = _jit(_canon_prepare)
+    _canon_resample_c = _jit(_canon_resample)
+    _polar_candidates_c = _jit(_polar_candidates)
+    _closed_grid, _bounds = _closed_grid_c, _bounds_c  # called by _footprint_grid
+    _footprint_grid_c = _jit(_footprint_grid)
+    _roll_polar_c = _jit(_roll_polar)
 else:  # pragma: no cover
     _integrate_c = _contact_pass_c = _filter_levels_c = _mark_cells_c = _bounds_c = _closed_grid_c = None
+    _canon_prepare_c = _canon_resample_c = _polar_candidates_c = _roll_polar_c = _footprint_grid_c = None
 
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
@@ -321,3 +563,65 @@ def closed_grid(c: np.ndarray, lo0: float, lo1: float, inv: float, margin: int, 
     likewise for the erosion (length 0: no erosion). Equal to ``cv2.dilate`` then
     ``cv2.erode`` with those kernels and OpenCV's default constant borders."""
     return _closed_grid_c(c, float(lo0), float(lo1), float(inv), int(margin), int(H), int(W), a_dil, a_ero)
+
+
+def canon_prepare(pts: np.ndarray, start: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-3 of :func:`callibench.contact.canonicalize_contours` on C contours concatenated
+    in pts (N, 2) float64 mm, contour c at rows start[c] .. start[c] + m[c] (int64, m >= 1).
+
+    Returns P (N, 2): each contour counter-clockwise (reversed where its shoelace area is < 0),
+    centre (C, 2) mm its perimeter centroid (the vertex mean at zero perimeter), i_ray (C,) int64
+    the edge i -> i + 1 of P where the +x ray from the centre leaves the contour (its farthest
+    crossing; -1 where none crosses) and f_ray (C,) the fraction along that edge (0 where none).
+    """
+    C = len(start)
+    P = np.empty_like(pts)
+    centre = np.empty((C, 2))
+    i_ray = np.empty(C, dtype=np.int64)
+    f_ray = np.empty(C)
+    _canon_prepare_c(pts, start, m, P, centre, i_ray, f_ray)
+    return P, centre, i_ray, f_ray
+
+
+def canon_resample(P: np.ndarray, start: np.ndarray, m: np.ndarray, i0: np.ndarray, f0: np.ndarray,
+                   n: int) -> np.ndarray:
+    """Steps 4-5 of :func:`callibench.contact.canonicalize_contours`: each contour of P (from
+    :func:`canon_prepare`) started at the point f0[c] along its edge i0[c] and resampled at n
+    equal arc lengths -> (C, n, 2) mm (n copies of its first point at zero perimeter), not yet
+    rolled to the polar start."""
+    out = np.empty((len(start), int(n), 2))
+    _canon_resample_c(P, start, m, i0, f0, int(n), out)
+    return out
+
+
+def roll_to_polar_start(out: np.ndarray) -> np.ndarray:
+    """Step 6 of :func:`callibench.contact.canonicalize_contours` (``_roll_to_polar_start``):
+    resampled contours (C, n, 2) float64 mm rolled so that point 0 has the smallest |polar
+    angle| about the mean of the n points; the same bits.
+
+    The angles are numpy's ``np.abs(np.arctan2(dy, dx))``, evaluated only at each contour's
+    candidates: the points with dx > 0 whose |dy| / dx is within a relative 1e-7 of the
+    smallest and the points exactly at the mean (all n points where that smallest angle
+    exceeds 45 degrees); ties go to the first point, as ``np.argmin`` does.
+    """
+    out = np.ascontiguousarray(out, dtype=np.float64)
+    C, n = out.shape[:2]
+    counts = np.empty(C, dtype=np.int64)
+    idx = np.empty(C * n, dtype=np.int64)
+    ys, xs = np.empty(C * n), np.empty(C * n)
+    k = _polar_candidates_c(out, counts, idx, ys, xs)
+    ang = np.abs(np.arctan2(ys[:k], xs[:k]))
+    res = np.empty_like(out)
+    _roll_polar_c(out, counts, idx[:k], ang, res)
+    return res
+
+
+def footprint_grid(c: np.ndarray, h: float, margin: int, a_dil: np.ndarray, a_ero: np.ndarray,
+                   lo: np.ndarray) -> np.ndarray:
+    """:func:`bounds`, the grid layout of :func:`callibench.sim.section.footprint_outline` and
+    :func:`closed_grid` of one frame's particles c (2, n) on cells of h mm (the default
+    ``grid_mm``; ``margin`` and the kernels' row spans a_dil, a_ero for that cell size): the
+    closed grid (H, W) uint8, its lower bounds written to lo (2,) float64 mm. Returns a (0, 0)
+    grid, lo untouched, when the footprint is wider than 400 cells (a coarser cell size: the
+    caller's general path)."""
+    return _footprint_grid_c(c, h, margin, a_dil, a_ero, lo)

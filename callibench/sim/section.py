@@ -43,9 +43,59 @@ def footprint_contours(xys: list[np.ndarray], params: BrushParams) -> np.ndarray
     """:func:`footprint_contour` of many frames (a list of (n_i, 2) mm arrays, each n_i >= 1)
     -> (len, 128, 2) mm: each frame's outline is traced on its own (:func:`footprint_outline`;
     frames hold thousands of particles, so batching the grid placement only moves memory) and
-    the canonical layout of all outlines is computed at once (:func:`canonicalize_contours`);
-    equal to the frame-by-frame contours to float rounding (~1e-12 mm)."""
-    return canonicalize_contours([footprint_outline(xy, params) for xy in xys], N_POINTS)
+    the canonical layout of all outlines is computed at once (:func:`canonicalize_contours`,
+    or its compiled equivalent :func:`canonical_layout`: the same bits); equal to the
+    frame-by-frame contours to float rounding (~1e-12 mm)."""
+    if not kernels.AVAILABLE:
+        return canonicalize_contours([footprint_outline(xy, params) for xy in xys], N_POINTS)
+    pts, m = _outlines(xys, params)
+    return canonical_layout(pts, m, N_POINTS)
+
+
+def _outlines(xys: list[np.ndarray], params: BrushParams) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`footprint_outline` of many frames, concatenated: (pts (N, 2) mm, m (len,) the
+    points of each frame's outline), the same values. With numba, a frame on the default grid
+    whose closed footprint is one piece of >= 3 traced points takes one compiled call
+    (:func:`~callibench.sim.kernels.footprint_grid`) and the trace; the cell -> mm conversion
+    runs over all such frames at once (the same float64 expression per point). Other frames
+    (wide footprints, several pieces, one or two cells) go through :func:`footprint_outline`."""
+    h = float(params.grid_mm)
+    r_splat, r_close, margin, _, _ = _layout_f(0.0, 0.0, 0.0, 0.0, h, params)
+    a_dil, a_ero = _row_spans(r_splat + r_close), _row_spans(r_close)
+    if a_dil is None or a_ero is None:
+        outl = [footprint_outline(xy, params) for xy in xys]
+        return np.concatenate(outl) if outl else np.zeros((0, 2)), np.array([len(o) for o in outl], dtype=np.int64)
+    lo = np.empty((len(xys), 2))
+    traced: list[np.ndarray] = []  # the raw cells (k, 1, 2) int32 of the one-piece frames
+    fast = np.zeros(len(xys), dtype=bool)
+    other: dict[int, np.ndarray] = {}
+    find, ext, simple = cv2.findContours, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    for i, xy in enumerate(xys):
+        xy = np.asarray(xy)
+        if xy.ndim == 2 and xy.shape[1] == 2 and len(xy):
+            occ = kernels.footprint_grid(xy.T, h, margin, a_dil, a_ero, lo[i])
+            if occ.shape[0]:
+                found, _ = find(occ, ext, simple)
+                if len(found) == 1 and len(found[0]) >= 3:
+                    traced.append(found[0])
+                    fast[i] = True
+                    continue
+        other[i] = footprint_outline(xy, params)  # raises on a bad shape, as frame by frame
+    m = np.zeros(len(xys), dtype=np.int64)
+    if traced:
+        cells = np.concatenate(traced).reshape(-1, 2)
+        m[fast] = [len(c) for c in traced]
+        # Grid cell (i, j) has its centre at lo + (i - margin + 0.5) h (:func:`_outline`).
+        mm = np.repeat(lo[fast], m[fast], axis=0) + (cells.astype(np.float64) - margin + 0.5) * h
+    else:
+        mm = np.zeros((0, 2))
+    if not other:
+        return mm, m
+    for i, o in other.items():
+        m[i] = len(o)
+    parts = np.split(mm, np.cumsum(m[fast])[:-1]) if traced else []
+    it = iter(parts)
+    return np.concatenate([next(it) if fast[i] else other[i] for i in range(len(xys))]), m
 
 
 def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
@@ -87,6 +137,33 @@ def footprint_outline(xy: np.ndarray, params: BrushParams) -> np.ndarray:
     flat += margin * (W + 1)  # cell (row ij0[1] + margin, column ij0[0] + margin)
     occ.ravel()[flat] = 255
     return _trace(occ, lo, h, r_splat, r_close, margin, params)
+
+
+def canonical_layout(pts: np.ndarray, m: np.ndarray, n: int = N_POINTS) -> np.ndarray:
+    """C closed contours concatenated in pts (N, 2) mm, contour c the next m[c] >= 1 rows ->
+    the fixed layout (C, n, 2) mm: :func:`callibench.contact.canonicalize_contours` of the
+    contours, the same bits; with numba its steps 1-5 run contour by contour in compiled code
+    (:func:`~callibench.sim.kernels.canon_prepare`, :func:`~callibench.sim.kernels.canon_resample`,
+    :func:`~callibench.sim.kernels.roll_to_polar_start`) and only the polar angles stay in numpy
+    (its ``arctan2``, on a few candidate points per contour)."""
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    m = np.asarray(m, dtype=np.int64)
+    if not kernels.AVAILABLE:
+        return canonicalize_contours(np.split(pts, np.cumsum(m)[:-1]), n)
+    if len(m) == 0:
+        return np.zeros((0, n, 2))
+    if m.min() < 1 or pts.ndim != 2 or pts.shape[1] != 2 or len(pts) != m.sum():
+        raise ValueError(f"contours must be (N, 2) mm with N = sum(m), m >= 1; got {pts.shape}, sum(m) = {m.sum()}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("contour has non-finite points")
+    start = np.cumsum(m) - m
+    P, centre, i_ray, f0 = kernels.canon_prepare(pts, start, m)
+    i0 = i_ray.copy()
+    for c in np.flatnonzero(i_ray < 0):  # no crossing (a strongly concave shape): smallest |polar angle|
+        s, mc = int(start[c]), int(m[c])
+        d = P[s : s + mc] - centre[c]
+        i0[c] = int(np.argmin(np.abs(np.arctan2(d[:, 1], d[:, 0]))))
+    return kernels.roll_to_polar_start(kernels.canon_resample(P, start, m, i0, f0, n))
 
 
 def _layout(lo: np.ndarray, hi: np.ndarray, h: float, params: BrushParams) -> tuple[int, int, int, int, int]:
