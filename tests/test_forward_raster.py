@@ -169,6 +169,22 @@ def test_boundary_weights_and_loss_values():
     assert float(worse["loss"]) > float(perfect["loss"])
 
 
+def test_boundary_weights_equal_scipys_exact_distance_transform():
+    # The weights use OpenCV's exact EDT; scipy's is the independent reference (same distances).
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    imgs = ndimage.gaussian_filter(rng.random((3, 96, 80)), (0, 5, 5))
+    imgs = (imgs > np.median(imgs)).astype(np.float32)
+    imgs[2] = 0
+    imgs[2, 40:43, 7:60] = 1  # a thin bar
+    got = boundary_weights(imgs, d0_px=3.0)
+    for t, w in zip(imgs, got):
+        ink = t >= 0.5
+        d = np.where(ink, ndimage.distance_transform_edt(ink), ndimage.distance_transform_edt(~ink)) - 0.5
+        np.testing.assert_allclose(w, np.exp(-d / 3.0), rtol=0, atol=1e-6)
+
+
 def test_matches_simulator_ink():
     from callibench.sim import BrushParams, frame_exposure, simulate
     from callibench.data.demo import demo_sample

@@ -49,7 +49,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy import ndimage
 from torch.utils.checkpoint import checkpoint
 
 from ..canvas import Canvas
@@ -375,10 +374,13 @@ def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 
     """Boundary-distance weights of a target ink image for L_bd.
 
     The target is binarised at ``threshold``; d is each pixel's Euclidean distance to the
-    ink boundary, in px (``scipy.ndimage.distance_transform_edt`` of the ink inside and of
-    the paper outside, minus half a pixel so that the boundary lies between pixel centres);
+    ink boundary, in px (the exact Euclidean distance transform of the ink inside and of the
+    paper outside, minus half a pixel so that the boundary lies between pixel centres);
     w = exp(-d / d0_px). Pixels next to a stroke edge weigh ~0.85 (for d0 = 3 px) and fall
     off over a few pixels, so the term concentrates on contours and width changes.
+    The transform is OpenCV's exact one (``cv2.distanceTransform``, ``DIST_MASK_PRECISE``):
+    the same distances as ``scipy.ndimage.distance_transform_edt`` to float32 rounding, about
+    5x faster (it runs on every training step's targets).
 
     Args:
         target: (H, W) or (B, H, W) coverage in [0, 1].
@@ -393,8 +395,15 @@ def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 
     ink = t >= threshold
     if ink.all() or not ink.any():
         return np.zeros(t.shape, dtype=np.float32)
-    d = np.where(ink, ndimage.distance_transform_edt(ink), ndimage.distance_transform_edt(~ink)) - 0.5
+    d = np.where(ink, _edt(ink), _edt(~ink)) - 0.5
     return np.exp(-d / d0_px).astype(np.float32)
+
+
+def _edt(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance (px, float32) from each True pixel of a 2-D mask to the nearest False one."""
+    import cv2
+
+    return cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
 def image_loss(

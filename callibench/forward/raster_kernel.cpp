@@ -11,6 +11,24 @@
 #include <cmath>
 #include <cstdint>
 #include <vector>
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
+#ifdef CB_MVEC
+// glibc's vector math (libmvec) for the per-row coverage loop: declared SIMD here because math.h only
+// declares them with -ffast-math, which this kernel must not use (see native.py).
+extern "C" {
+#pragma omp declare simd notinbranch
+float expf(float);
+#pragma omp declare simd notinbranch
+float log1pf(float);
+#pragma omp declare simd notinbranch
+double exp(double);
+#pragma omp declare simd notinbranch
+double log1p(double);
+}
+#endif
 
 namespace {
 
@@ -19,19 +37,40 @@ struct Seg {
   T ax, ay, ex, ey, inv_ee;
 };
 
-template <typename T>
-inline T sigmoid(T x) {
-  return x >= 0 ? T(1) / (T(1) + std::exp(-x)) : std::exp(x) / (T(1) + std::exp(x));
-}
 
-// Segment pruning per pixel (exact). The segments are grouped 8 by 8 along the contour, each group
-// with its bounding box. A pixel's nearest distance is at most its distance U to the segment that was
-// nearest for the previously visited pixel (a neighbour), so only groups whose box lies within U of
-// the pixel are searched: a segment of another group is strictly farther than the minimum and can
-// be neither the minimiser nor, in index order, the first minimiser (the same segment, the same
-// bits). With a clamp (cap < inf: the distance enters as min(dist, cap)) the search radius is at
-// most cap; a pixel with no group within it is at min(dist, cap) = cap.
-constexpr int64_t GROUP = 8;
+// Segment pruning per pixel (exact). The segments are grouped L by L along the contour (L = the lanes
+// of one vector below), each group with its bounding box. A pixel's nearest distance is at most its
+// distance U to the segment that was nearest for the previously visited pixel (a neighbour), so only
+// groups whose box lies within U of the pixel are searched: a segment of another group is strictly
+// farther than the minimum and can be neither the minimiser nor, in index order, the first minimiser
+// (the same segment, the same bits). With a clamp (cap < inf: the distance enters as min(dist, cap))
+// the search radius is at most cap; a pixel with no group within it is at min(dist, cap) = cap.
+//
+// Vectors. The group boxes and the segments of a group are evaluated L at a time with GCC vector
+// extensions (lowered to AVX2 / SSE / scalar by the compiler for the target): a pixel keeps a per-lane
+// running minimum over the groups it visits and reduces the L lanes once at the end (smallest
+// distance, then smallest segment index: the first minimiser in index order, as argmin).
+constexpr int L = 8;
+
+template <typename T>
+struct Vec {
+  typedef T V __attribute__((vector_size(sizeof(T) * L)));
+};
+template <typename T>
+using V = typename Vec<T>::V;
+
+// Bit l set where lane l of a comparison result is true.
+template <typename M>
+inline unsigned movemask(M m) {
+#if defined(__AVX__)
+  if constexpr (sizeof(m[0]) == 4 && sizeof(M) == 32) {
+    return unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(__m256i(m))));
+  }
+#endif
+  unsigned bits = 0;
+  for (int l = 0; l < L; ++l) bits |= unsigned(m[l] & 1) << l;
+  return bits;
+}
 
 template <typename T>
 inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
@@ -48,21 +87,40 @@ void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const
              const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d, double max_cover_d,
              double cap_d, const int64_t* bidx, int64_t H, int64_t W, T* out, int32_t* nearest, int64_t* flat,
              T* alpha_out, T* dist_out, int nthreads) {
+  typedef V<T> VT;
   const T inv_eps = T(inv_eps_d), max_cover = T(max_cover_d);
   const T cap = cap_d < 1e300 ? T(cap_d) : T(INFINITY);
   const T cap2 = cap * cap;
-  const int64_t G = (P + GROUP - 1) / GROUP;
+  const int64_t G = (P + L - 1) / L;       // groups of L segments (the last one padded)
+  const int64_t GV = (G + L - 1) / L;      // vectors of L group boxes (padded)
+  const T far = T(1e15);                   // padding segment far from every pixel (finite: no inf - inf)
 #pragma omp parallel num_threads(nthreads)
   {
-    std::vector<T> AX(P), AY(P), BY(P), EX(P), EY(P), IEE(P), GLX(G), GHX(G), GLY(G), GHY(G), GD2(G);
+    std::vector<T> AX(P), AY(P), BY(P), EX(P), EY(P), IEE(P);
+    std::vector<VT> SAX(G), SAY(G), SBY(G), SEX(G), SEY(G), SIEE(G);  // segments, a group per vector
+    std::vector<VT> GLX(GV), GHX(GV), GLY(GV), GHY(GV);         // group boxes, L per vector
+    std::vector<int> cross;
+    std::vector<T> rd2;          // per pixel of a row: squared distance to the nearest segment
+    std::vector<int32_t> rbi;    // and its index
     std::vector<int64_t> xs;
     xs.reserve(P);
+    VT lane;
+    for (int l = 0; l < L; ++l) lane[l] = T(l);
 #pragma omp for schedule(dynamic, 4)
     for (int64_t f = 0; f < n; ++f) {
       const T* pf = poly + f * P * 2;
+      for (int64_t q = 0; q < GV; ++q) {
+        for (int l = 0; l < L; ++l) {
+          GLX[q][l] = GLY[q][l] = far;
+          GHX[q][l] = GHY[q][l] = -far;
+        }
+      }
       for (int64_t q = 0; q < G; ++q) {
-        GLX[q] = GLY[q] = T(INFINITY);
-        GHX[q] = GHY[q] = -T(INFINITY);
+        for (int l = 0; l < L; ++l) {
+          SAX[q][l] = SAY[q][l] = SBY[q][l] = far;
+          SEX[q][l] = SEY[q][l] = T(0);
+          SIEE[q][l] = T(1);
+        }
       }
       for (int64_t j = 0; j < P; ++j) {
         const int64_t k = (j + 1 == P) ? 0 : j + 1;
@@ -73,95 +131,121 @@ void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const
         BY[j] = pf[2 * k + 1];
         const T ee = EX[j] * EX[j] + EY[j] * EY[j];
         IEE[j] = T(1) / (ee > T(1e-20) ? ee : T(1e-20));
-        const int64_t q = j / GROUP;
-        GLX[q] = std::min(GLX[q], std::min(AX[j], pf[2 * k]));
-        GHX[q] = std::max(GHX[q], std::max(AX[j], pf[2 * k]));
-        GLY[q] = std::min(GLY[q], std::min(AY[j], BY[j]));
-        GHY[q] = std::max(GHY[q], std::max(AY[j], BY[j]));
+        const int64_t q = j / L, l = j % L;
+        SAX[q][l] = AX[j];
+        SAY[q][l] = AY[j];
+        SBY[q][l] = BY[j];
+        SEX[q][l] = EX[j];
+        SEY[q][l] = EY[j];
+        SIEE[q][l] = IEE[j];
+        const int64_t gq = q / L, gl = q % L;
+        GLX[gq][gl] = std::min(GLX[gq][gl], std::min(AX[j], pf[2 * k]));
+        GHX[gq][gl] = std::max(GHX[gq][gl], std::max(AX[j], pf[2 * k]));
+        GLY[gq][gl] = std::min(GLY[gq][gl], std::min(AY[j], BY[j]));
+        GHY[gq][gl] = std::max(GHY[gq][gl], std::max(AY[j], BY[j]));
       }
       const T g = gate[f], e = ex[f];
       const T* ax = AX.data(); const T* ay = AY.data(); const T* by = BY.data();
       const T* sx = EX.data(); const T* sy = EY.data(); const T* iee = IEE.data();
-      const T* glx = GLX.data(); const T* ghx = GHX.data(); const T* gly = GLY.data(); const T* ghy = GHY.data();
-      T* gd2 = GD2.data();
+      const int64_t wf = ww[f];
+      cross.resize(wf);
+      rd2.resize(wf);
+      rbi.resize(wf);
       int64_t o = off[f];
       int64_t prev = 0, row_first = 0;  // nearest segment of the previous pixel, of the row's first pixel
       bool have_prev = false;
       for (int64_t r = 0; r < hh[f]; ++r) {
         const T py = T(r0[f] + r) + T(0.5);
         // Crossing number of the ray to +x, once per row: the edges straddling the row and, for each,
-        // the test (w x e) e_y < 0 of the torch implementation, which is linear in px: a px-threshold.
+        // the test (w x e) e_y < 0 of the torch implementation, for every pixel of the row.
         xs.clear();
-        for (int64_t j = 0; j < P; ++j) {
-          if ((ay[j] > py) != (by[j] > py)) xs.push_back(j);
+        for (int64_t q = 0; q < G; ++q) {  // L edges at a time (padding lanes never straddle)
+          unsigned m = movemask((SAY[q] > py) != (SBY[q] > py));
+          while (m) {
+            xs.push_back(q * L + __builtin_ctz(m));
+            m &= m - 1;
+          }
+        }
+        for (int64_t c = 0; c < wf; ++c) cross[c] = 0;
+        for (int64_t j : xs) {
+          const T wy = py - ay[j], ajx = ax[j], sxj = sx[j], syj = sy[j];
+          for (int64_t c = 0; c < wf; ++c) {
+            const T px = T(c0[f] + c) + T(0.5);
+            cross[c] += int(((px - ajx) * syj - wy * sxj) * syj < T(0));
+          }
         }
         if (have_prev) prev = row_first;  // the pixel above the row's first one
-        for (int64_t c = 0; c < ww[f]; ++c, ++o) {
+        for (int64_t c = 0; c < wf; ++c, ++o) {
           const T px = T(c0[f] + c) + T(0.5);
-          int crossings = 0;
-          for (int64_t j : xs) {
-            const T wx = px - ax[j], wy = py - ay[j];
-            crossings += int((wx * sy[j] - wy * sx[j]) * sy[j] < T(0));
-          }
-          const bool inside = crossings & 1;
           T bound2 = have_prev ? seg_d2(px, py, ax[prev], ay[prev], sx[prev], sy[prev], iee[prev]) : T(INFINITY);
           if (bound2 > cap2) bound2 = cap2;
           bound2 = bound2 * T(1.0001) + T(1e-6);  // slack for rounding: searching more is always exact
-#pragma omp simd
-          for (int64_t q = 0; q < G; ++q) {
-            T dx = glx[q] - px, dy = gly[q] - py;
-            const T dx2 = px - ghx[q], dy2 = py - ghy[q];
+          VT best = T(INFINITY) + VT{}, bidx_v = T(-1) + VT{};
+          for (int64_t gq = 0; gq < GV; ++gq) {
+            VT dx = GLX[gq] - px, dy = GLY[gq] - py;
+            const VT dx2 = px - GHX[gq], dy2 = py - GHY[gq];
             dx = dx > dx2 ? dx : dx2;
             dy = dy > dy2 ? dy : dy2;
             dx = dx > T(0) ? dx : T(0);
             dy = dy > T(0) ? dy : T(0);
-            gd2[q] = dx * dx + dy * dy;
-          }
-          T best = INFINITY;
-          int64_t bi = -1;
-          for (int64_t q0 = 0; q0 < G; q0 += 64) {
-            // The groups within the bound as bits, visited in order (no branch per group).
-            uint64_t mask = 0;
-            const int64_t q1 = std::min(G, q0 + 64);
-            for (int64_t q = q0; q < q1; ++q) mask |= uint64_t(gd2[q] <= bound2) << (q - q0);
+            unsigned mask = movemask((dx * dx + dy * dy) <= bound2);
             while (mask) {
-              const int64_t q = q0 + __builtin_ctzll(mask);
+              const int64_t q = gq * L + __builtin_ctz(mask);
               mask &= mask - 1;
-              const int64_t j0 = q * GROUP, j1 = std::min(P, j0 + GROUP);
-              T d[GROUP];
-#pragma omp simd
-              for (int64_t j = j0; j < j1; ++j) d[j - j0] = seg_d2(px, py, ax[j], ay[j], sx[j], sy[j], iee[j]);
-              for (int64_t j = j0; j < j1; ++j) {  // strict: the first minimiser in index order, as argmin
-                const bool lt = d[j - j0] < best;
-                best = lt ? d[j - j0] : best;
-                bi = lt ? j : bi;
-              }
+              if (q >= G) break;
+              // L segments at once; per lane a strict running minimum keeps the first minimiser.
+              const VT wx = px - SAX[q], wy = py - SAY[q];
+              VT t = (wx * SEX[q] + wy * SEY[q]) * SIEE[q];
+              t = t < T(0) ? T(0) : t;
+              t = t > T(1) ? T(1) : t;
+              const VT ddx = wx - t * SEX[q], ddy = wy - t * SEY[q];
+              const VT d = ddx * ddx + ddy * ddy;
+              const auto lt = d < best;
+              best = lt ? d : best;
+              bidx_v = lt ? (T(q * L) + lane) : bidx_v;
             }
           }
-          T dist = cap;
-          if (bi >= 0) {
-            // The differentiable path recomputes the nearest segment's distance the same way.
-            const T vx = px - ax[bi], vy = py - ay[bi];
-            T tt = (vx * sx[bi] + vy * sy[bi]) * iee[bi];
-            tt = tt < T(0) ? T(0) : (tt > T(1) ? T(1) : tt);
-            const T gx = vx - tt * sx[bi], gy = vy - tt * sy[bi];
-            dist = std::sqrt(gx * gx + gy * gy + T(1e-18));
-            if (!(dist < cap)) dist = cap;
-            prev = bi;
-            if (c == 0) row_first = bi;
-            have_prev = true;
-          } else {
-            bi = 0;
+          // Reduce the lanes: the smallest distance, ties to the smallest segment index.
+          T bd = best[0];
+          T bj = bidx_v[0];
+          for (int l = 1; l < L; ++l) {
+            const bool take = best[l] < bd || (best[l] == bd && bidx_v[l] < bj);
+            bd = take ? best[l] : bd;
+            bj = take ? bidx_v[l] : bj;
           }
-          const T sdf = inside ? dist : -dist;
-          const T alpha = sigmoid(sdf * inv_eps);
+          if (bd < T(INFINITY)) {
+            prev = int64_t(bj);
+            if (c == 0) row_first = prev;
+            have_prev = true;
+            rd2[c] = bd;
+            rbi[c] = int32_t(bj);
+          } else {  // nothing within the cap
+            rd2[c] = cap2;
+            rbi[c] = 0;
+          }
+        }
+        // The row's soft coverage, vectorised over its pixels (the search above stays per pixel). The
+        // distance is the nearest segment's, sqrt(d^2 + 1e-18) as in the differentiable torch path.
+        const int64_t o0 = o - wf;
+        T* ro = out + o0;
+        T* ra = alpha_out + o0;
+        T* rdist = dist_out + o0;
+#pragma omp simd
+        for (int64_t c = 0; c < wf; ++c) {
+          T dist = std::sqrt(rd2[c] + T(1e-18));
+          dist = dist < cap ? dist : cap;
+          const T sdf = (cross[c] & 1) ? dist : -dist;
+          const T alpha = T(1) / (T(1) + std::exp(-sdf * inv_eps));
           T cover = g * alpha;
-          if (cover > max_cover) cover = max_cover;
-          out[o] = e * std::log1p(-cover);
-          alpha_out[o] = alpha;
-          dist_out[o] = dist;
-          nearest[o] = inside ? int32_t(bi + 1) : -int32_t(bi + 1);
-          flat[o] = (bidx[f] * H + r0[f] + r) * W + c0[f] + c;
+          cover = cover > max_cover ? max_cover : cover;
+          ro[c] = e * std::log1p(-cover);
+          ra[c] = alpha;
+          rdist[c] = dist;
+        }
+        const int64_t fr = (bidx[f] * H + r0[f] + r) * W + c0[f];
+        for (int64_t c = 0; c < wf; ++c) {
+          nearest[o0 + c] = (cross[c] & 1) ? rbi[c] + 1 : -(rbi[c] + 1);
+          flat[o0 + c] = fr + c;
         }
       }
     }
