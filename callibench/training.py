@@ -39,9 +39,11 @@ sees the same batches.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -67,6 +69,8 @@ __all__ = [
     "lr_factor",
     "load_training_checkpoint",
     "line_logger",
+    "add_runner_arguments",
+    "parse_runner_args",
 ]
 
 CHECKPOINT_FORMAT = "callibench-train 1"
@@ -179,6 +183,31 @@ def line_logger(path: str | os.PathLike | None) -> Callable[[str], None]:
                 f.write(line + "\n")
 
     return log
+
+
+def add_runner_arguments(ap: argparse.ArgumentParser, *, run_dir_help: str = "folder of the resumable training state (not committed)",
+                         max_steps_help: str = "stop after this many steps (resumable)") -> None:
+    """Add the flags every training CLI built on :func:`fit` shares to ``ap``: ``--run-dir`` (required),
+    ``--device cpu|cuda``, ``--seed``, ``--max-steps``, ``--log``, ``--threads`` (torch CPU threads,
+    default 1: the fastest on a shared 2-core machine) and ``--quiet``. Read them back with
+    :func:`parse_runner_args`."""
+    ap.add_argument("--run-dir", required=True, help=run_dir_help)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-steps", type=int, default=None, help=max_steps_help)
+    ap.add_argument("--log", default=None, help="also append messages to this file")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a shared 2-core machine)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def parse_runner_args(ap: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse ``argv`` (None = ``sys.argv[1:]``) with ``ap``, set torch's CPU threads from ``--threads``,
+    and record the command line as ``args.command`` (``ap.prog`` followed by the shell-quoted
+    arguments), which the checkpoints' configs store."""
+    args = ap.parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
+    args.command = ap.prog + " " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    return args
 
 
 def dist_env() -> tuple[int, int, int]:

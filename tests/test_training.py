@@ -265,3 +265,27 @@ def test_ddp_two_cpu_processes_equal_one_process_with_the_doubled_batch(tmp_path
     assert (a - _params(start)).abs().max() > 1e-2  # it trained
     # The checkpoint records the world size it was written with.
     assert json.loads((tmp_path / "ddp" / "last.json").read_text())["world_size"] == 2
+
+
+def test_runner_arguments_record_the_quoted_command_and_set_threads() -> None:
+    """The shared CLI flags of every training runner: the command is the prog plus the shell-quoted
+    argv (so it can be pasted back), --threads reaches torch, --run-dir is required."""
+    import argparse
+    import shlex
+
+    from callibench.training import add_runner_arguments, parse_runner_args
+
+    ap = argparse.ArgumentParser(prog="python -m some.runner")
+    ap.add_argument("--config", default="small")
+    add_runner_arguments(ap)
+    before = torch.get_num_threads()
+    try:
+        args = parse_runner_args(ap, ["--run-dir", "runs/a b", "--threads", "1", "--max-steps", "7", "--config", "paper"])
+        assert args.command == "python -m some.runner --run-dir 'runs/a b' --threads 1 --max-steps 7 --config paper"
+        assert shlex.split(args.command)[3:5] == ["--run-dir", "runs/a b"]
+        assert (args.run_dir, args.max_steps, args.device, args.seed, args.quiet) == ("runs/a b", 7, "cpu", 0, False)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(SystemExit):
+        parse_runner_args(ap, ["--config", "small"])  # no --run-dir

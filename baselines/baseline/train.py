@@ -24,8 +24,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -34,6 +32,7 @@ import numpy as np
 import torch
 
 from callibench.baselines.callimaster.character import CharConfig, count_parameters
+from callibench.training import add_runner_arguments, parse_runner_args
 
 from .model import BaselinePredictor, baseline_loss, path_targets, save_baseline
 
@@ -166,22 +165,15 @@ def _rel(p: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m callibench.baselines.baseline.train", description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="small", help="config of baselines/baseline/config.json (small | paper)")
-    ap.add_argument("--run-dir", required=True, help="folder of the resumable training state (not committed)")
     ap.add_argument("--out", default=str(HERE / "weights"), help="folder of baseline-<config>/")
     ap.add_argument("--pseudo-cache", default=None, help="folder of CalliMaster's cached Stage IV set (its images are the inputs)")
     ap.add_argument("--target-cache", default=None, help="folder for the cached path targets (default: --run-dir)")
     ap.add_argument("--g-phi", default=str(CALLIMASTER / "weights" / "stage3-small"), help="g_phi of the cached Stage IV set (its cache key)")
     ap.add_argument("--no-mae", action="store_true", help="start from a random encoder instead of CalliMaster's MAE encoder")
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (resumable)")
     ap.add_argument("--max-chars", type=int, default=None, help="use only the first N characters (smoke runs)")
-    ap.add_argument("--log", default=None, help="also append messages to this file")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
-    command = "python -m callibench.baselines.baseline.train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    add_runner_arguments(ap)
+    args = parse_runner_args(ap, argv)
+    command = args.command
     from callibench.baselines.callimaster.pseudo import build_pseudo_set
     from callibench.baselines.callimaster.train_char import array_hash, load_char_settings, load_mae_encoder, mae_source, split_pseudo
     from callibench.training import code_version, line_logger

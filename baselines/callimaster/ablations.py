@@ -36,8 +36,6 @@ Training (CLI, resumable like ``train_char``; the stages are ``train_char``'s ow
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -183,9 +181,7 @@ class CallimasterNo6DoFMethod(_Variant):
 
 def main(argv: list[str] | None = None) -> int:
     """Train a variant's stages with ``train_char``'s functions and the variant's settings (see module docstring)."""
-    import torch
-
-    from callibench.training import line_logger
+    from callibench.training import add_runner_arguments, line_logger, parse_runner_args
 
     from .character import CharConfig
     from .train_char import run_mae, run_stages_iv_v
@@ -196,21 +192,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stage", default="all", choices=["mae", "4", "5", "all"])
     ap.add_argument("--synth-root", default=None, help="CalliTraj-synth root whose train scans join the unlabeled set")
     ap.add_argument("--out", default=str(HERE / "weights"), help="folder of char-{mae,stage4,stage5}-small-<variant>/")
-    ap.add_argument("--run-dir", required=True, help="folder of the resumable training state (not committed)")
     ap.add_argument("--cache", default=None, help="folder of the cached unlabeled / pseudo-action sets (default ~/.cache/callibench/callimaster)")
     ap.add_argument("--g-phi", default=str(HERE / "weights" / "stage3-small"), help="g_phi checkpoint for the pseudo-actions")
     ap.add_argument("--surrogate", default=None, help="frozen contact surrogate folder (default: the committed small one)")
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=None)
-    ap.add_argument("--log", default=None)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
+    add_runner_arguments(ap, max_steps_help="stop each stage after this many steps (resumable)")
+    args = parse_runner_args(ap, argv)
     args.no_mae = False
-    args.command = "python -m callibench.baselines.callimaster.ablations " + " ".join(
-        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     if args.cache is None:
         args.cache = str(Path.home() / ".cache" / "callibench" / "callimaster")
     if args.surrogate is None:

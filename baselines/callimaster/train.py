@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -27,6 +25,7 @@ import numpy as np
 import torch
 
 from callibench.canvas import Canvas
+from callibench.training import add_runner_arguments, parse_runner_args
 
 from .data import FontStrokeSet, StrokeSet, build_font_strokes, build_synth_strokes, font_character_pools
 from .stroke import PoseNorm, StrokeConfig, StrokePredictor, action_loss, load_predictor, save_predictor
@@ -236,21 +235,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stage", default="all", choices=["2", "3", "all"])
     ap.add_argument("--root", help="CalliTraj dataset root for Stage II (its train split)")
     ap.add_argument("--out", default=str(HERE / "weights"), help="folder of the final stage2-<config>/ and stage3-<config>/")
-    ap.add_argument("--run-dir", required=True, help="folder of the resumable training state (not committed)")
     ap.add_argument("--init", help="Stage III: start from this g_phi folder (default OUT/stage2-<config>)")
     ap.add_argument("--surrogate", default=None, help="frozen contact surrogate folder (default: the committed small one)")
     ap.add_argument("--cache", default=None, help="stroke render cache (default ~/.cache/callibench/callimaster)")
     ap.add_argument("--planned-n", type=int, default=None,
                     help="for a CalliTraj-synth root still being built: its --n, so the split is computed from the plan")
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=None, help="stop each stage after this many steps (resumable)")
-    ap.add_argument("--log", default=None, help="also append messages to this file")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a shared 2-core machine)")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
-    args.command = "python -m callibench.baselines.callimaster.train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    add_runner_arguments(ap, max_steps_help="stop each stage after this many steps (resumable)")
+    args = parse_runner_args(ap, argv)
     if args.surrogate is None:
         import callibench
 

@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -38,6 +36,7 @@ import numpy as np
 import torch
 
 from callibench.canvas import Canvas
+from callibench.training import add_runner_arguments, parse_runner_args
 
 from .character import CharConfig, CharacterPredictor, UNorm, count_parameters, load_character, save_character, sup_loss
 from .mae import MAEConfig, MAEData, MAEModel, mae_loss
@@ -416,21 +415,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stage", default="all", choices=["mae", "4", "5", "all"])
     ap.add_argument("--synth-root", default=None, help="CalliTraj-synth root whose train scans join the unlabeled set")
     ap.add_argument("--out", default=str(HERE / "weights"), help="folder of char-{mae,stage4,stage5}-<config>/")
-    ap.add_argument("--run-dir", required=True, help="folder of the resumable training state (not committed)")
     ap.add_argument("--cache", default=None, help="folder of the cached unlabeled / pseudo-action sets (default ~/.cache/callibench/callimaster)")
     ap.add_argument("--g-phi", default=str(HERE / "weights" / "stage3-small"), help="g_phi checkpoint for the pseudo-actions")
     ap.add_argument("--surrogate", default=None, help="frozen contact surrogate folder (default: the committed small one)")
     ap.add_argument("--no-mae", action="store_true", help="Stage IV from a random encoder (the 'w/o pretraining' ablation)")
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=None, help="stop each stage after this many steps (resumable)")
-    ap.add_argument("--log", default=None, help="also append messages to this file")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
-    args.command = "python -m callibench.baselines.callimaster.train_char " + " ".join(
-        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    add_runner_arguments(ap, max_steps_help="stop each stage after this many steps (resumable)")
+    args = parse_runner_args(ap, argv)
     if args.cache is None:
         args.cache = str(Path.home() / ".cache" / "callibench" / "callimaster")
     if args.surrogate is None:

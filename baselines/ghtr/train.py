@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch.nn import functional as F
+from callibench.training import add_runner_arguments, parse_runner_args
 
 from .data import FontSample, build_samples, character_pools
 from .graph import GraphConfig
@@ -120,17 +119,10 @@ def make_loss(lambda_width: float, lambda_penup: float, width_scale_px: float = 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m callibench.baselines.ghtr.train", description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="small")
-    ap.add_argument("--run-dir", required=True, help="resumable training state and the sample cache (not committed)")
     ap.add_argument("--out", default=None, help="weights file (default baselines/ghtr/weights/<config>.safetensors)")
-    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=None)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--log", default=None)
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
-    command = "python -m callibench.baselines.ghtr.train " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    add_runner_arguments(ap, run_dir_help="resumable training state and the sample cache (not committed)")
+    args = parse_runner_args(ap, argv)
+    command = args.command
     conf = load_settings(args.config)
     mc, tc, gc = ModelConfig.from_dict(conf["model"]), conf["train"], GraphConfig.from_dict(conf["graph"])
     from callibench.training import line_logger
