@@ -45,6 +45,19 @@ def demo_root(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
+def prepared_font_data() -> None:
+    """Skip unless ``callibench data prepare`` has run: the stroke data and the script test sets (whose
+    characters every training pool keeps out) are in the data folder."""
+    from callibench.data.fontdata import stroke_data_chars, test_characters
+
+    try:
+        if not stroke_data_chars() or not test_characters():
+            raise FileNotFoundError
+    except (FileNotFoundError, OSError):
+        pytest.skip("font data not prepared (run `callibench data prepare`)")
+
+
+@pytest.fixture
 def make_script_set(tmp_path):
     """Factory: ``make_script_set(script="regular", n=4)`` -> a font data dir holding the first ``n``
     samples of that prepared script set (skips when ``callibench data prepare`` has not run)."""

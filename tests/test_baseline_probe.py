@@ -5,6 +5,7 @@ model whose output is a character's own path targets equals drawing those target
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from callibench.baselines.baseline.model import path_targets, to_centerline
@@ -16,6 +17,9 @@ from callibench.data.fontdata import load_character
 from callibench.data.fontdata import test_characters as script_test_characters
 from callibench.metrics.image import iou
 from callibench.protocols import render_centerline
+
+# Every test reads the stroke data and the script test sets (held-out characters must be non-test ones).
+pytestmark = pytest.mark.usefixtures("prepared_font_data")
 
 
 def test_held_out_characters_are_non_test_and_never_trained_on():

@@ -16,16 +16,6 @@ REPO = Path(__file__).resolve().parents[1]
 G_PHI = REPO / "baselines" / "callimaster" / "weights" / "stage3-small"
 
 
-def _need_font_data():
-    from callibench.data.fontdata import stroke_data_chars, test_characters
-
-    try:
-        if not stroke_data_chars() or not test_characters():
-            raise FileNotFoundError
-    except (FileNotFoundError, OSError):
-        pytest.skip("font data not prepared (run `callibench data prepare`)")
-
-
 @pytest.fixture(scope="module")
 def g_phi():
     from callibench.baselines.callimaster.stroke import load_predictor
@@ -65,8 +55,8 @@ def test_phase_labels_by_hand():
     assert list(P.phase_labels(np.array([5.0, 1.0, 0.5, 1.0, 5.0]), np.zeros(5, bool))) == [0] * 5
 
 
+@pytest.mark.usefixtures("prepared_font_data")
 def test_pseudo_action_structure_and_duration(g_phi):
-    _need_font_data()
     from callibench.baselines.callimaster.data import build_font_strokes
     from callibench.geometry import rot6d_to_matrix
 
@@ -104,8 +94,8 @@ def test_pseudo_action_structure_and_duration(g_phi):
     assert runs >= 1 and runs <= 3 * len(fs)
 
 
+@pytest.mark.usefixtures("prepared_font_data")
 def test_pseudo_action_refuses_a_test_character(g_phi):
-    _need_font_data()
     from callibench.data.fontdata import test_characters
 
     ch = sorted(test_characters())[0]
@@ -113,8 +103,8 @@ def test_pseudo_action_refuses_a_test_character(g_phi):
         P.pseudo_action(ch, g_phi)
 
 
+@pytest.mark.usefixtures("prepared_font_data")
 def test_pseudo_set_build_resume_and_round_trip(tmp_path, monkeypatch):
-    _need_font_data()
     from callibench.data.fontdata import test_characters
 
     monkeypatch.setattr(P, "CHUNK", 1)
@@ -169,8 +159,8 @@ def test_skeleton_length_of_lines_and_a_circle():
     assert abs(L - 170 * np.sqrt(2)) < 8
 
 
+@pytest.mark.usefixtures("prepared_font_data")
 def test_unlabeled_set_sources_no_test_chars_train_scans_only(tmp_path, monkeypatch, demo_root):
-    _need_font_data()
     from callibench.data.dataset import load_splits
     from callibench.data.fontdata import test_characters
 
@@ -200,10 +190,10 @@ def test_unlabeled_set_sources_no_test_chars_train_scans_only(tmp_path, monkeypa
     assert s2.ids == s.ids
 
 
+@pytest.mark.usefixtures("prepared_font_data")
 def test_unlabeled_refuses_overlapping_splits_and_test_characters(tmp_path, demo_root):
     import shutil
 
-    _need_font_data()
     from callibench.data.fontdata import test_characters
 
     root = tmp_path / "root"
