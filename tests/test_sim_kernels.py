@@ -234,3 +234,27 @@ def test_compiled_footprints_are_the_numpy_paths(monkeypatch) -> None:
     monkeypatch.setattr(kernels, "AVAILABLE", True)
     with pytest.raises(ValueError, match="n >= 1"):
         section.footprint_contours([clouds[0], np.zeros((0, 2), np.float32)], prm)
+
+
+def test_bit_packed_closed_grid_is_opencvs_dilate_then_erode() -> None:
+    # The default-grid path of footprint_grid: rows packed in 64-bit words, so widths on both
+    # sides of word boundaries (63, 64, 65, 128, ...) and rows of several words.
+    import cv2
+
+    from callibench.sim.section import _disc, _row_spans
+
+    rng = np.random.default_rng(8)
+    widths = [1, 2, 63, 64, 65, 127, 128, 129, 200, 300]
+    for i in range(300):
+        H = int(rng.integers(1, 90))
+        W = widths[i % len(widths)] if i < 100 else int(rng.integers(1, 300))
+        rd, re = int(rng.integers(1, 9)), int(rng.integers(0, 6))
+        n = int(rng.integers(1, 400))
+        pts = np.stack([rng.uniform(0, W, n), rng.uniform(0, H, n)]).astype(np.float32)
+        occ = np.zeros((H, W), np.uint8)
+        kernels.mark_cells(pts, 0.0, 0.0, 1.0, 0, occ)
+        ref = cv2.dilate(occ, _disc(rd))
+        if re:
+            ref = cv2.erode(ref, _disc(re))
+        got = kernels._closed_grid_bits_c(pts, 0.0, 0.0, 1.0, 0, H, W, _row_spans(rd), _row_spans(re))
+        assert np.array_equal(got, ref), (H, W, rd, re)

@@ -462,6 +462,77 @@ def _roll_polar(out, counts, idx, ang, res):  # pragma: no cover
             res[c, i, 1] = out[c, src, 1]
 
 
+def _bit_runs(g, A, fill_ones):  # pragma: no cover
+    """Horizontal runs of a bit-packed grid g (H, nw) uint64 (cell x of a row is bit x % 64 of
+    word x // 64): r[a] (a = 0..A <= 63) the OR (``fill_ones`` False) or the AND (True) of
+    cells x - a .. x + a, cells beyond the words taken as 0 (OR) or 1 (AND)."""
+    H, nw = g.shape
+    r = np.empty((A + 1, H, nw), dtype=np.uint64)
+    r[0] = g
+    full = ~np.uint64(0)
+    one = np.uint64(1)
+    for a in range(1, A + 1):
+        sa, sb = np.uint64(a), np.uint64(64 - a)
+        lo_fill = (one << sa) - one if fill_ones else np.uint64(0)  # cells x < 0
+        hi_fill = ~(full >> sa) if fill_ones else np.uint64(0)  # cells past the last word
+        for y in range(H):
+            for w in range(nw):
+                v = g[y, w]
+                up = v << sa  # cell x takes x - a
+                up |= (g[y, w - 1] >> sb) if w > 0 else lo_fill
+                dn = v >> sa  # cell x takes x + a
+                dn |= (g[y, w + 1] << sb) if w + 1 < nw else hi_fill
+                if fill_ones:
+                    r[a, y, w] = r[a - 1, y, w] & up & dn
+                else:
+                    r[a, y, w] = r[a - 1, y, w] | up | dn
+    return r
+
+
+def _closed_grid_bits(c, lo0, lo1, inv, margin, H, W, a_dil, a_ero):  # pragma: no cover
+    nw = (W + 63) // 64
+    one = np.uint64(1)
+    g = np.zeros((H, nw), dtype=np.uint64)
+    for i in range(c.shape[1]):  # the cells of _mark_cells
+        ix = np.intp((np.float64(c[0, i]) - lo0) * inv) + margin
+        iy = np.intp((np.float64(c[1, i]) - lo1) * inv) + margin
+        g[iy, ix >> 6] |= one << np.uint64(ix & 63)
+    # Dilation: the OR over the disc's rows of the row-shifted horizontal runs (rows and
+    # columns outside the grid unset, OpenCV's default border for dilate).
+    run = _bit_runs(g, a_dil.max(), False)
+    R = (a_dil.shape[0] - 1) // 2
+    dil = np.zeros((H, nw), dtype=np.uint64)
+    for y in range(H):
+        for k in range(max(0, R - y), min(a_dil.shape[0], H + R - y)):
+            src = run[a_dil[k], y + k - R]
+            for w in range(nw):
+                dil[y, w] |= src[w]
+    res = dil
+    if a_ero.shape[0] > 0:
+        # Erosion: the AND over the kernel's rows; cells outside the grid count as set
+        # (OpenCV's default border for erode), so the columns past W are set first.
+        if W % 64:
+            pad = ~((one << np.uint64(W % 64)) - one)
+            for y in range(H):
+                dil[y, nw - 1] |= pad
+        run = _bit_runs(dil, a_ero.max(), True)
+        R = (a_ero.shape[0] - 1) // 2
+        res = np.full((H, nw), ~np.uint64(0), dtype=np.uint64)
+        for y in range(H):
+            for k in range(max(0, R - y), min(a_ero.shape[0], H + R - y)):
+                src = run[a_ero[k], y + k - R]
+                for w in range(nw):
+                    res[y, w] &= src[w]
+    out = np.empty((H, W), dtype=np.uint8)
+    for y in range(H):
+        row = out[y]
+        for w in range(nw):
+            v, x0 = res[y, w], 64 * w
+            for b in range(min(64, W - x0)):
+                row[x0 + b] = np.uint8(255) * np.uint8((v >> np.uint64(b)) & one)
+    return out
+
+
 def _footprint_grid(c, h, margin, a_dil, a_ero, lo):  # pragma: no cover
     lo0, lo1, hi0, hi1 = _bounds(c)
     if max(hi0 - lo0, hi1 - lo1) / 400.0 > h:
@@ -469,7 +540,9 @@ def _footprint_grid(c, h, margin, a_dil, a_ero, lo):  # pragma: no cover
     W = int(np.floor((hi0 - lo0) / h)) + 2 * margin + 2
     H = int(np.floor((hi1 - lo1) / h)) + 2 * margin + 2
     lo[0], lo[1] = lo0, lo1
-    return _closed_grid(c, lo0, lo1, 1.0 / h, margin, H, W, a_dil, a_ero)
+    if a_dil.shape[0] == 0 or a_dil.max() > 63 or (a_ero.shape[0] > 0 and a_ero.max() > 63):
+        return _closed_grid(c, lo0, lo1, 1.0 / h, margin, H, W, a_dil, a_ero)
+    return _closed_grid_bits(c, lo0, lo1, 1.0 / h, margin, H, W, a_dil, a_ero)
 
 if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
@@ -487,11 +560,13 @@ if AVAILABLE:  # pragma: no cover - exercised where numba is installed
     _canon_resample_c = _jit(_canon_resample)
     _polar_candidates_c = _jit(_polar_candidates)
     _closed_grid, _bounds = _closed_grid_c, _bounds_c  # called by _footprint_grid
+    _bit_runs = _jit(_bit_runs)
+    _closed_grid_bits = _closed_grid_bits_c = _jit(_closed_grid_bits)
     _footprint_grid_c = _jit(_footprint_grid)
     _roll_polar_c = _jit(_roll_polar)
 else:  # pragma: no cover
     _integrate_c = _contact_pass_c = _filter_levels_c = _mark_cells_c = _bounds_c = _closed_grid_c = None
-    _canon_prepare_c = _canon_resample_c = _polar_candidates_c = _roll_polar_c = _footprint_grid_c = None
+    _canon_prepare_c = _canon_resample_c = _polar_candidates_c = _roll_polar_c = _footprint_grid_c = _closed_grid_bits_c = None
 
 
 def integrate(cur: np.ndarray, new: np.ndarray, rrest: np.ndarray, p: np.ndarray, gain_free: np.ndarray,
