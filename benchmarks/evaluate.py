@@ -8,10 +8,13 @@ replaced, measured in one run and reported as ratios.
 For each (split, method) the first ``--n`` samples are predicted once, then each prediction
 is rendered under /s twice, alternating the order per sample: with
 ``simulate(..., engine="reference")`` (the loop that rendered the committed rows: every frame
-integrated, footprints and ink frame by frame) and with the default fast engine (closed-form
-air, the upper levels in closed form while the tip works, the level-major loop, the footprint
-layout and the ink of all frames at once, and the compiled passes of ``callibench.sim.kernels``
-where numba is installed: the output's ``kernels`` says which). Stages, in seconds per sample: ``predict`` (once),
+integrated; footprints frame by frame with the frozen section code of the issue's start,
+``callibench/sim/reference_section.py``, so later section speed-ups do not reach it; ink frame
+by frame with ``InkAccumulator.add``, whose scanline fill is session 4's) and with the default
+fast engine (closed-form air, the upper levels in closed form while the tip works, the
+level-major loop, the footprint outlines, layout and ink of all frames at once, and the
+compiled passes of ``callibench.sim.kernels`` where numba is installed: the output's
+``kernels`` says which). Stages, in seconds per sample: ``predict`` (once),
 ``resample`` (Centerline -> trajectory, or the 240 Hz / 0.3 mm resampling of a trajectory),
 ``particles``, ``sections``, ``ink`` (from ``SimResult.timings``) and ``metrics`` (every image
 metric against the sample's ink). ``render`` = resample + simulate, what the evaluation times
@@ -142,12 +145,17 @@ def main() -> int:
     from callibench.sim import kernels
 
     out: dict[str, Any] = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-                           "kernels": "numba" if kernels.AVAILABLE else "numpy", "runs": []}
+                           "kernels": "numba" if kernels.AVAILABLE else "numpy",
+                           "old": "engine='reference': reference particle loop, frozen sections (sim/reference_section.py), "
+                                  "frame-by-frame InkAccumulator.add",
+                           "load_before": os.getloadavg()[0], "runs": []}
     print(f"fast engine's per-frame passes: {out['kernels']}", flush=True)
     if args.predictions:
         for folder in args.predictions:
             print(folder, flush=True)
             out["runs"].append(bench_saved(folder, args.n, args.repeats))
+        out["load_after"] = os.getloadavg()[0]
+        print(f"load average (1 min): {out['load_before']:.1f} before, {out['load_after']:.1f} after", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(out, f, indent=2)
@@ -161,6 +169,8 @@ def main() -> int:
         for m in methods:
             print(f"{label} / {m}", flush=True)
             out["runs"].append(bench(label, src, m, args.n, args.repeats))
+    out["load_after"] = os.getloadavg()[0]
+    print(f"load average (1 min): {out['load_before']:.1f} before, {out['load_after']:.1f} after", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)
