@@ -44,6 +44,7 @@ compare with the target reduced by :func:`downsample_coverage`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -222,6 +223,40 @@ def _chunk_logs(
     return torch.log1p(-cover).reshape(n, h, w)
 
 
+def _native_usable(settings: RasterSettings, dt: torch.dtype, dev: torch.device) -> bool:
+    """Whether ``settings`` select the native kernel for tensors of this dtype and device (raises for a bad
+    backend name, or for backend="native" where the kernel cannot run)."""
+    if settings.backend not in ("auto", "native", "torch"):
+        raise ValueError(f"RasterSettings.backend must be 'auto', 'native' or 'torch', got {settings.backend!r}")
+    if settings.backend == "torch":
+        return False
+    from . import raster_native
+
+    usable = dev.type == "cpu" and dt in (torch.float32, torch.float64) and raster_native.available()
+    if settings.backend == "native" and not usable:
+        raise RuntimeError("RasterSettings(backend='native') needs CPU float32/float64 tensors and a C++ compiler "
+                           f"(g++ or c++ on PATH): {raster_native.unavailable_reason() or f'got {dev.type} {dt}'}")
+    return usable
+
+
+def _render_native(
+    poly: torch.Tensor, g: torch.Tensor, ex: torch.Tensor | None, B: int, T: int, H: int, W: int, eps_px: float,
+    settings: RasterSettings,
+) -> torch.Tensor | None:
+    """(B, H, W) ink from (B T, P, 2) pixel-coordinate polygons by the native kernel, or None where the torch
+    implementation is to be used."""
+    if not _native_usable(settings, poly.dtype, poly.device):
+        return None
+    from . import raster_native
+
+    if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
+        raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
+    cap = float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px
+    return raster_native.render_windows(poly, g, ex, B, T, H, W, margin_px=settings.margin * eps_px,
+                                        gate_min=settings.gate_min, full_canvas=settings.full_canvas,
+                                        inv_eps=1.0 / eps_px, max_cover=_MAX_COVER, cap=cap)
+
+
 def render_contours(
     contours: torch.Tensor, gate: torch.Tensor, canvas: Canvas, settings: RasterSettings = RasterSettings(),
     exposure: torch.Tensor | None = None,
@@ -245,7 +280,25 @@ def render_contours(
     """
     if contours.ndim != 4 or contours.shape[-1] != 2:
         raise ValueError(f"contours must have shape (B, T, P, 2) in mm, got {tuple(contours.shape)}")
-    B, T, P, _ = contours.shape
+    _check_stride(settings, contours.shape[2])
+    s = canvas.px / canvas.size_mm
+    # mm -> continuous pixel coordinates (u, v): u = x s, v = (size - y) s.
+    u = contours[..., 0] * s
+    v = (canvas.size_mm - contours[..., 1]) * s
+    u, v = u[..., :: settings.contour_stride], v[..., :: settings.contour_stride]
+    return _render_px(torch.stack([u, v], dim=-1), gate, canvas, settings, exposure)
+
+
+def _check_stride(settings: RasterSettings, P: int) -> None:
+    if settings.contour_stride < 1 or P % settings.contour_stride:
+        raise ValueError(f"contour_stride must be >= 1 and divide the {P} contour points, got {settings.contour_stride}")
+
+
+def _render_px(
+    poly_px: torch.Tensor, gate: torch.Tensor, canvas: Canvas, settings: RasterSettings, exposure: torch.Tensor | None,
+) -> torch.Tensor:
+    """:func:`render_contours` from (B, T, P, 2) polygons in continuous pixel coordinates (u, v)."""
+    B, T, P, _ = poly_px.shape
     if gate.shape != (B, T):
         raise ValueError(f"gate must have shape (B, T) = ({B}, {T}), got {tuple(gate.shape)}")
     if exposure is not None:
@@ -253,23 +306,19 @@ def render_contours(
             raise ValueError(f"exposure must have shape (B, T) = ({B}, {T}), got {tuple(exposure.shape)}")
         if not bool(torch.all(exposure >= 0)):
             raise ValueError("exposure must be >= 0 (frames of the reference rate)")
-        ex = exposure.reshape(B * T).to(dtype=contours.dtype, device=contours.device)
+        ex = exposure.reshape(B * T).to(dtype=poly_px.dtype, device=poly_px.device)
     H = W = int(canvas.px)
-    dt, dev = contours.dtype, contours.device
+    dt, dev = poly_px.dtype, poly_px.device
     s = canvas.px / canvas.size_mm
     eps_mm = settings.eps_mm if settings.eps_mm is not None else 0.25 * canvas.mm_per_px
     if not eps_mm > 0:
         raise ValueError(f"eps_mm must be > 0 mm, got {eps_mm}")
     eps_px = eps_mm * s
-    # mm -> continuous pixel coordinates (u, v): u = x s, v = (size - y) s.
-    u = contours[..., 0] * s
-    v = (canvas.size_mm - contours[..., 1]) * s
-    if settings.contour_stride < 1 or P % settings.contour_stride:
-        raise ValueError(f"contour_stride must be >= 1 and divide the {P} contour points, got {settings.contour_stride}")
-    u, v = u[..., :: settings.contour_stride], v[..., :: settings.contour_stride]
-    P = P // settings.contour_stride
-    poly = torch.stack([u, v], dim=-1).reshape(B * T, P, 2)
+    poly = poly_px.reshape(B * T, P, 2)
     g = gate.reshape(B * T)
+    ink = _render_native(poly, g, ex if exposure is not None else None, B, T, H, W, eps_px, settings)
+    if ink is not None:
+        return ink
 
     with torch.no_grad():
         finite = torch.isfinite(poly).all(dim=-1).all(dim=-1)
@@ -293,23 +342,6 @@ def render_contours(
             ww, hh = c1 - c0, r1 - r0
         on = (ww > 0) & (hh > 0)
         idx, r0, c0, hh, ww = idx[on], r0[on], c0[on], hh[on], ww[on]
-    if settings.backend not in ("auto", "native", "torch"):
-        raise ValueError(f"RasterSettings.backend must be 'auto', 'native' or 'torch', got {settings.backend!r}")
-    if settings.backend != "torch":
-        from . import raster_native
-
-        usable = dev.type == "cpu" and dt in (torch.float32, torch.float64) and raster_native.available()
-        if settings.backend == "native" and not usable:
-            raise RuntimeError("RasterSettings(backend='native') needs CPU float32/float64 tensors and a C++ compiler "
-                               f"(g++ or c++ on PATH): {raster_native.unavailable_reason() or f'got {dev.type} {dt}'}")
-        if usable:
-            ex_k = ex[idx] if exposure is not None else None
-            if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
-                raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
-            cap = float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px
-            total = raster_native.window_logs_total(poly[idx], g[idx], ex_k, idx // T, r0, c0, hh, ww, B, H, W,
-                                                    1.0 / eps_px, _MAX_COVER, cap)
-            return 1.0 - torch.exp(total)
     with torch.no_grad():
         order = torch.argsort(hh * ww, descending=True)
         idx, r0, c0, hh, ww = idx[order], r0[order], c0[order], hh[order], ww[order]
@@ -366,8 +398,37 @@ def render_states(
     Returns:
         (B, H, W) coverage in [0, 1]; differentiable w.r.t. every input.
     """
+    gate = contact_gate(c, settings.tau_c)
+    dt = torch.promote_types(torch.promote_types(mu.dtype, sigma.dtype), F.dtype)
+    if _native_usable(settings, dt, F.device) and mu.ndim == 3:
+        # The native kernel's route: one matmul from (mu, sigma, F) straight to pixel coordinates
+        # (the same contour as decode_contour_torch, fewer tensors and autograd nodes).
+        _check_stride(settings, N_POINTS)
+        poly = _contours_px(mu.to(dt), sigma.to(dt), F.to(dt), canvas)[..., :: settings.contour_stride, :]
+        return _render_px(poly, gate, canvas, settings, exposure)
     contours = decode_contour_torch(mu, sigma, F)
-    return render_contours(contours, contact_gate(c, settings.tau_c), canvas, settings, exposure)
+    return render_contours(contours, gate, canvas, settings, exposure)
+
+
+@functools.lru_cache(maxsize=8)
+def _decode_px_matrix(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(64, 256) M with F @ M = the unit contour (x_0, -y_0, x_1, -y_1, ...) of :func:`decode_contour_torch`
+    (y negated: pixel rows run down)."""
+    cos, sin = _fourier_basis(torch.float64, torch.device("cpu"))  # (32, 128) each
+    x = torch.cat([cos, -sin])  # rows: Re c (32), Im c (32); x = Re c cos - Im c sin
+    y = torch.cat([sin, cos])  # y = Re c sin + Im c cos
+    return torch.stack([x, -y], dim=-1).reshape(F_DIM, 2 * N_POINTS).to(dtype=dtype, device=device)
+
+
+def _contours_px(mu: torch.Tensor, sigma: torch.Tensor, F: torch.Tensor, canvas: Canvas) -> torch.Tensor:
+    """Contours of :func:`decode_contour_torch` in continuous pixel coordinates (u, v) of ``canvas``:
+    (..., 128, 2), u = x s, v = (size - y) s with s px per mm."""
+    if F.shape[-1] != F_DIM:
+        raise ValueError(f"F must have a last axis of length {F_DIM}, got shape {tuple(F.shape)}")
+    s = canvas.px / canvas.size_mm
+    z = (F @ _decode_px_matrix(F.dtype, F.device)).unflatten(-1, (N_POINTS, 2))
+    centre = torch.stack([mu[..., 0] * s, (canvas.size_mm - mu[..., 1]) * s], dim=-1)
+    return centre[..., None, :] + (sigma * s)[..., None, None] * z
 
 
 def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 0.5) -> np.ndarray:

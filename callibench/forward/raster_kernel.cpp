@@ -1,13 +1,19 @@
 // Windowed soft-rasterizer kernels for callibench/forward/raster.py (native CPU backend).
 //
-// Frame f covers its own window of hh[f] x ww[f] pixels starting at (r0[f], c0[f]); its window
-// pixels are stored consecutively from offset off[f] in the flat outputs. For each window pixel
-// the forward pass finds the polygon's nearest segment and the crossing parity (even-odd rule),
-// exactly as raster.polygon_sdf does, and writes
+// layout: each frame's window (its polygon's bounding box widened by the soft-edge margin, clamped to
+// the canvas; empty for a frame skipped for its gate or a non-finite vertex), as raster.py computes it.
+// forward: the kept frame f covers its window of hh[f] x ww[f] pixels starting at (r0[f], c0[f]); its
+// window pixels are stored consecutively from offset off[f]. For each window pixel it finds the
+// polygon's nearest segment and the crossing parity (even-odd rule), exactly as raster.polygon_sdf
+// does, and computes
 //     L = ex * log1p(-min(g * sigmoid(sdf * inv_eps), MAX_COVER)),
-// keeping the nearest segment (signed by inside/outside) for the backward pass, which
-// differentiates only that segment's distance (the gradient of a minimum is the gradient of its
-// minimiser). Frames are independent, so both passes run in parallel over frames without races.
+// keeping the nearest segment (signed by inside/outside), alpha and the distance for the backward pass;
+// then adds each batch item's frames' L into its log-transmittance canvas, in frame order, and writes
+// the ink 1 - exp(total). backward differentiates only the nearest segment's distance (the gradient of
+// a minimum is the gradient of its minimiser). Frames are independent, so the per-pixel passes run in
+// parallel over frames and the canvas sums in parallel over batch items, without races and with the
+// same bits for any thread count.
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -31,12 +37,6 @@ double log1p(double);
 #endif
 
 namespace {
-
-template <typename T>
-struct Seg {
-  T ax, ay, ex, ey, inv_ee;
-};
-
 
 // Segment pruning per pixel (exact). The segments are grouped L by L along the contour (L = the lanes
 // of one vector below), each group with its bounding box. A pixel's nearest distance is at most its
@@ -83,10 +83,9 @@ inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
 }
 
 template <typename T>
-void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const int64_t* c0, const int64_t* hh,
-             const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d, double max_cover_d,
-             double cap_d, const int64_t* bidx, int64_t H, int64_t W, T* out, int32_t* nearest, int64_t* flat,
-             T* alpha_out, T* dist_out, int nthreads) {
+void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0, const int64_t* c0,
+                 const int64_t* hh, const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d,
+                 double max_cover_d, double cap_d, T* out, int32_t* nearest, T* alpha_out, T* dist_out, int nthreads) {
   typedef V<T> VT;
   const T inv_eps = T(inv_eps_d), max_cover = T(max_cover_d);
   const T cap = cap_d < 1e300 ? T(cap_d) : T(INFINITY);
@@ -108,7 +107,7 @@ void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const
     for (int l = 0; l < L; ++l) lane[l] = T(l);
 #pragma omp for schedule(dynamic, 4)
     for (int64_t f = 0; f < n; ++f) {
-      const T* pf = poly + f * P * 2;
+      const T* pf = poly + fid[f] * P * 2;
       for (int64_t q = 0; q < GV; ++q) {
         for (int l = 0; l < L; ++l) {
           GLX[q][l] = GLY[q][l] = far;
@@ -144,8 +143,8 @@ void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const
         GLY[gq][gl] = std::min(GLY[gq][gl], std::min(AY[j], BY[j]));
         GHY[gq][gl] = std::max(GHY[gq][gl], std::max(AY[j], BY[j]));
       }
-      const T g = gate[f], e = ex[f];
-      const T* ax = AX.data(); const T* ay = AY.data(); const T* by = BY.data();
+      const T g = gate[fid[f]], e = ex[fid[f]];
+      const T* ax = AX.data(); const T* ay = AY.data();
       const T* sx = EX.data(); const T* sy = EY.data(); const T* iee = IEE.data();
       const int64_t wf = ww[f];
       cross.resize(wf);
@@ -242,34 +241,101 @@ void forward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const
           ra[c] = alpha;
           rdist[c] = dist;
         }
-        const int64_t fr = (bidx[f] * H + r0[f] + r) * W + c0[f];
-        for (int64_t c = 0; c < wf; ++c) {
-          nearest[o0 + c] = (cross[c] & 1) ? rbi[c] + 1 : -(rbi[c] + 1);
-          flat[o0 + c] = fr + c;
-        }
+        for (int64_t c = 0; c < wf; ++c) nearest[o0 + c] = (cross[c] & 1) ? rbi[c] + 1 : -(rbi[c] + 1);
       }
     }
   }
 }
 
+// Windows, as raster.render_contours computes them: frame f is kept when its gate is >= gate_min and
+// all its vertices are finite; its window spans the pixels whose centres lie in its polygon's bounding
+// box widened by `margin` px (or the whole canvas), clamped to the canvas; a frame not kept, or whose
+// window is empty, gets hh = ww = 0.
 template <typename T>
-void backward(const T* poly, const T* gate, const T* ex, const int64_t* r0, const int64_t* c0, const int64_t* hh,
-              const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d, double max_cover_d,
-              double cap_d, const int32_t* nearest, const T* alpha_in, const T* dist_in, const T* grad_out,
-              T* grad_poly, T* grad_gate, T* grad_ex, int need_ex, int nthreads) {
+void layout(const T* poly, const T* gate, int64_t n, int64_t P, double margin_d, double gate_min_d, int full,
+            int64_t H, int64_t W, int64_t* r0, int64_t* c0, int64_t* hh, int64_t* ww, int nthreads) {
+  const T margin = T(margin_d), gate_min = T(gate_min_d);
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t f = 0; f < n; ++f) {
+    const T* pf = poly + f * P * 2;
+    T lx = T(INFINITY), ly = T(INFINITY), hx = -T(INFINITY), hy = -T(INFINITY);
+    bool finite = true;
+    for (int64_t j = 0; j < P; ++j) {
+      const T x = pf[2 * j], y = pf[2 * j + 1];
+      finite = finite && std::isfinite(x) && std::isfinite(y);
+      lx = std::min(lx, x);
+      hx = std::max(hx, x);
+      ly = std::min(ly, y);
+      hy = std::max(hy, y);
+    }
+    r0[f] = c0[f] = hh[f] = ww[f] = 0;
+    if (!finite || !(gate[f] >= gate_min)) continue;
+    int64_t a0 = 0, a1 = W, b0 = 0, b1 = H;
+    if (!full) {
+      // Pixel i is inside [lo, hi] when its centre i + 0.5 is: i from ceil(lo - 0.5) to floor(hi - 0.5).
+      auto clampi = [](T v, int64_t hi) { return int64_t(v < T(0) ? T(0) : (v > T(hi) ? T(hi) : v)); };
+      a0 = clampi(std::ceil((lx - margin) - T(0.5)), W);
+      a1 = clampi(std::floor((hx + margin) - T(0.5)) + T(1), W);
+      b0 = clampi(std::ceil((ly - margin) - T(0.5)), H);
+      b1 = clampi(std::floor((hy + margin) - T(0.5)) + T(1), H);
+    }
+    if (a1 > a0 && b1 > b0) {
+      r0[f] = b0;
+      c0[f] = a0;
+      hh[f] = b1 - b0;
+      ww[f] = a1 - a0;
+    }
+  }
+}
+
+// total[b] = sum of its kept frames' window logs (in frame order: the kept frames are sorted, so batch
+// item b's are fid in [b T, (b + 1) T)), then ink = 1 - exp(total).
+template <typename T>
+void accumulate(const int64_t* fid, const int64_t* r0, const int64_t* c0, const int64_t* hh, const int64_t* ww,
+                const int64_t* off, int64_t n, int64_t Tn, int64_t B, int64_t H, int64_t W, const T* logs, T* total,
+                T* ink, int nthreads) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
+  for (int64_t b = 0; b < B; ++b) {
+    T* tb = total + b * H * W;
+    const int64_t* f0 = std::lower_bound(fid, fid + n, b * Tn);
+    const int64_t* f1 = std::lower_bound(f0, fid + n, (b + 1) * Tn);
+    for (int64_t f = f0 - fid; f < f1 - fid; ++f) {
+      const T* lf = logs + off[f];
+      for (int64_t r = 0; r < hh[f]; ++r) {
+        T* row = tb + (r0[f] + r) * W + c0[f];
+        const T* lr = lf + r * ww[f];
+#pragma omp simd
+        for (int64_t c = 0; c < ww[f]; ++c) row[c] += lr[c];
+      }
+    }
+    T* ib = ink + b * H * W;
+#pragma omp simd
+    for (int64_t i = 0; i < H * W; ++i) ib[i] = T(1) - std::exp(tb[i]);
+  }
+}
+
+template <typename T>
+void backward(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0, const int64_t* c0,
+              const int64_t* hh, const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d,
+              double max_cover_d, double cap_d, int64_t Tn, int64_t H, int64_t W, const int32_t* nearest,
+              const T* alpha_in, const T* dist_in, const T* gtotal, T* grad_poly, T* grad_gate, T* grad_ex,
+              int need_ex, int nthreads) {
   const T inv_eps = T(inv_eps_d), max_cover = T(max_cover_d);
   const T cap = cap_d < 1e300 ? T(cap_d) : T(INFINITY);
 #pragma omp parallel for schedule(dynamic, 4) num_threads(nthreads)
   for (int64_t f = 0; f < n; ++f) {
-    const T* pf = poly + f * P * 2;
-    T* gp = grad_poly + f * P * 2;
-    const T g = gate[f], e = ex[f];
+    const int64_t src = fid[f];
+    const T* pf = poly + src * P * 2;
+    T* gp = grad_poly + src * P * 2;
+    const T g = gate[src], e = ex[src];
+    const T* gt = gtotal + (src / Tn) * H * W;  // this frame's batch item's d loss / d total
     T gg = 0, ge = 0;
     int64_t o = off[f];
     for (int64_t r = 0; r < hh[f]; ++r) {
       const T py = T(r0[f] + r) + T(0.5);
+      const T* gtr = gt + (r0[f] + r) * W + c0[f];
       for (int64_t c = 0; c < ww[f]; ++c, ++o) {
-        const T G = grad_out[o];
+        const T G = gtr[c];
         if (G == T(0)) continue;
         const T px = T(c0[f] + c) + T(0.5);
         const int32_t code = nearest[o];
@@ -319,31 +385,42 @@ void backward(const T* poly, const T* gate, const T* ex, const int64_t* r0, cons
         gp[2 * k + 1] += dfy;
       }
     }
-    grad_gate[f] = gg;
-    grad_ex[f] = ge;
+    grad_gate[src] = gg;
+    grad_ex[src] = ge;
   }
 }
 
 }  // namespace
 
 extern "C" {
-#define CB_ARGS(T)                                                                                                   \
-  const T *poly, const T *gate, const T *ex, const int64_t *r0, const int64_t *c0, const int64_t *hh, const int64_t *ww, \
-      const int64_t *off, int64_t n, int64_t P, double inv_eps, double max_cover, double cap
-#define CB_FWD(T, NAME)                                                                                             \
-  void NAME(CB_ARGS(T), const int64_t* bidx, int64_t H, int64_t W, T* out, int32_t* nearest, int64_t* flat, T* alpha, \
-            T* dist, int nthreads) {                                                                                  \
-    forward<T>(poly, gate, ex, r0, c0, hh, ww, off, n, P, inv_eps, max_cover, cap, bidx, H, W, out, nearest, flat,    \
-               alpha, dist, nthreads);                                                                                \
+#define CB_ENTRIES(T, S)                                                                                              \
+  void cb_raster_layout_##S(const T* poly, const T* gate, int64_t n, int64_t P, double margin, double gate_min,      \
+                            int full, int64_t H, int64_t W, int64_t* r0, int64_t* c0, int64_t* hh, int64_t* ww,     \
+                            int nthreads) {                                                                         \
+    layout<T>(poly, gate, n, P, margin, gate_min, full, H, W, r0, c0, hh, ww, nthreads);                            \
+  }                                                                                                                 \
+  void cb_raster_forward_##S(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0,      \
+                             const int64_t* c0, const int64_t* hh, const int64_t* ww, const int64_t* off, int64_t n, \
+                             int64_t P, double inv_eps, double max_cover, double cap, int64_t Tn, int64_t B,        \
+                             int64_t H, int64_t W, T* logs, int32_t* nearest, T* alpha, T* dist, T* total, T* ink,  \
+                             int nthreads) {                                                                        \
+    window_logs<T>(poly, gate, ex, fid, r0, c0, hh, ww, off, n, P, inv_eps, max_cover, cap, logs, nearest, alpha,    \
+                   dist, nthreads);                                                                                 \
+    accumulate<T>(fid, r0, c0, hh, ww, off, n, Tn, B, H, W, logs, total, ink, nthreads);                            \
+  }                                                                                                                 \
+  void cb_raster_backward_##S(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0,     \
+                              const int64_t* c0, const int64_t* hh, const int64_t* ww, const int64_t* off,          \
+                              int64_t n, int64_t P, double inv_eps, double max_cover, double cap, int64_t Tn,       \
+                              int64_t B, int64_t H, int64_t W, const int32_t* nearest, const T* alpha,              \
+                              const T* dist, const T* total, const T* grad_ink, T* gtotal, T* grad_poly,            \
+                              T* grad_gate, T* grad_ex, int need_ex, int nthreads) {                                \
+    /* ink = 1 - exp(total): d loss / d total = -grad_ink exp(total). */                                            \
+    const int64_t N = B * H * W;                                                                                    \
+    _Pragma("omp parallel for simd schedule(static) num_threads(nthreads)")                                         \
+    for (int64_t i = 0; i < N; ++i) gtotal[i] = -grad_ink[i] * std::exp(total[i]);                                 \
+    backward<T>(poly, gate, ex, fid, r0, c0, hh, ww, off, n, P, inv_eps, max_cover, cap, Tn, H, W, nearest, alpha,   \
+                dist, gtotal, grad_poly, grad_gate, grad_ex, need_ex, nthreads);                                    \
   }
-#define CB_BWD(T, NAME)                                                                                              \
-  void NAME(CB_ARGS(T), const int32_t* nearest, const T* alpha, const T* dist, const T* grad_out, T* grad_poly,        \
-            T* grad_gate, T* grad_ex, int need_ex, int nthreads) {                                                   \
-    backward<T>(poly, gate, ex, r0, c0, hh, ww, off, n, P, inv_eps, max_cover, cap, nearest, alpha, dist, grad_out,   \
-                grad_poly, grad_gate, grad_ex, need_ex, nthreads);                                                   \
-  }
-CB_FWD(float, cb_raster_forward_f32)
-CB_FWD(double, cb_raster_forward_f64)
-CB_BWD(float, cb_raster_backward_f32)
-CB_BWD(double, cb_raster_backward_f64)
+CB_ENTRIES(float, f32)
+CB_ENTRIES(double, f64)
 }

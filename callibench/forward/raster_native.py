@@ -1,19 +1,24 @@
 """Native CPU backend of the soft rasterizer: each footprint evaluated only on its own window.
 
-:func:`window_logs_total` computes, for every kept frame f, log(1 - g_f alpha_f(pi)) (times the
-frame's exposure) on the pixels of f's own window only (its bounding box widened by the soft-edge
-margin, clamped to the canvas) and scatters them into the (B, H, W) log-transmittance. The window
-pixels of all frames live in one flat buffer (frame f's from ``off[f]``), so nothing is computed
-outside a footprint's window and the backward pass touches exactly those pixels.
+:func:`render_windows` turns the polygons of all B x T frames into the (B, H, W) ink of eq. (5) in
+three kernel calls (``raster_kernel.cpp``, compiled on first use by :mod:`callibench.forward.native`):
+
+* layout: per frame, skipped (gate below ``gate_min`` or a non-finite vertex) or its window, the
+  polygon's bounding box widened by the soft-edge margin and clamped to the canvas, the same
+  windows as the torch renderer's;
+* forward: for every window pixel of every kept frame, log(1 - g alpha(pi)) (times the frame's
+  exposure), stored in one flat buffer (frame f's from ``off[f]``), then summed into each batch
+  item's log-transmittance canvas in frame order and turned into ink = 1 - exp(total);
+* backward: from d loss / d ink to the polygons, gates and exposures, over those window pixels only.
 
 The per-pixel work (nearest of the 128 segments, crossing parity, sigmoid, log) and its backward
 (through the nearest segment only: the gradient of a minimum is the gradient of its minimiser, as
-in :func:`callibench.forward.raster.polygon_sdf`) run in ``raster_kernel.cpp``, compiled on first
-use by :mod:`callibench.forward.native`. The forward pass keeps, per window pixel, the nearest
-segment (signed by inside / outside), alpha and the distance, so the backward pass recomputes no
-search and no transcendental function. Frames are independent, so both passes run in parallel over frames (as many
-threads as ``torch.get_num_threads()``) and give the same bits for any thread count. Where no
-compiler is found, :func:`available` is False and the renderer uses its torch implementation.
+in :func:`callibench.forward.raster.polygon_sdf`) run in C. The forward pass keeps, per window
+pixel, the nearest segment (signed by inside / outside), alpha and the distance, so the backward
+pass recomputes no search and no transcendental function. The per-pixel passes run in parallel over
+frames and the canvas sums over batch items (as many threads as ``torch.get_num_threads()``), with
+the same bits for any thread count. Where no compiler is found, :func:`available` is False and the
+renderer uses its torch implementation.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import torch
 
 from . import native
 
-__all__ = ["available", "unavailable_reason", "window_logs_total", "library_path"]
+__all__ = ["available", "unavailable_reason", "render_windows", "library_path"]
 
 _configured = False
 
@@ -35,10 +40,11 @@ def _get() -> ctypes.CDLL | None:
     lib = native.load("raster")
     if lib is not None and not _configured:
         p, i64, dbl, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_int
-        common = [p, p, p, p, p, p, p, p, i64, i64, dbl, dbl, dbl]
-        for suffix in ("f32", "f64"):
-            getattr(lib, f"cb_raster_forward_{suffix}").argtypes = common + [p, i64, i64, p, p, p, p, p, i32]
-            getattr(lib, f"cb_raster_backward_{suffix}").argtypes = common + [p, p, p, p, p, p, p, i32, i32]
+        for s in ("f32", "f64"):
+            getattr(lib, f"cb_raster_layout_{s}").argtypes = [p, p, i64, i64, dbl, dbl, i32, i64, i64, p, p, p, p, i32]
+            frame = [p, p, p, p, p, p, p, p, p, i64, i64, dbl, dbl, dbl, i64, i64, i64, i64]
+            getattr(lib, f"cb_raster_forward_{s}").argtypes = frame + [p, p, p, p, p, p, i32]
+            getattr(lib, f"cb_raster_backward_{s}").argtypes = frame + [p, p, p, p, p, p, p, p, p, i32, i32]
         _configured = True
     return lib
 
@@ -63,76 +69,91 @@ def _ptr(t: torch.Tensor) -> int:
     return t.data_ptr()
 
 
-class _WindowLogs(torch.autograd.Function):
-    """(poly, gate, ex) -> flat window logs L, with the window layout passed as constant tensors."""
+def _suffix(dt: torch.dtype) -> str:
+    return "f32" if dt == torch.float32 else "f64"
+
+
+class _WindowInk(torch.autograd.Function):
+    """(poly, gate, ex) -> (B, H, W) ink, with the window layout passed as constant tensors."""
 
     @staticmethod
-    def forward(ctx, poly, gate, ex, r0, c0, hh, ww, off, b, H, W, flat, S, inv_eps, max_cover, cap):  # type: ignore[override]
+    def forward(ctx, poly, gate, ex, fid, r0, c0, hh, ww, off, S, dims, consts):  # type: ignore[override]
         lib = _get()
-        poly, gate, ex = poly.detach().contiguous(), gate.detach().contiguous(), ex.detach().contiguous()
-        n, P = poly.shape[0], poly.shape[1]
-        out = torch.empty(S, dtype=poly.dtype)
+        Tn, B, H, W = dims
+        inv_eps, max_cover, cap = consts
+        n, P = len(fid), poly.shape[1]
+        logs = torch.empty(S, dtype=poly.dtype)
         nearest = torch.empty(S, dtype=torch.int32)
         alpha = torch.empty(S, dtype=poly.dtype)
         dist = torch.empty(S, dtype=poly.dtype)
-        fn = lib.cb_raster_forward_f32 if poly.dtype == torch.float32 else lib.cb_raster_forward_f64
-        fn(_ptr(poly), _ptr(gate), _ptr(ex), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P, inv_eps,
-           max_cover, cap, _ptr(b), H, W, _ptr(out), _ptr(nearest), _ptr(flat), _ptr(alpha), _ptr(dist),
-           torch.get_num_threads())
-        ctx.save_for_backward(poly, gate, ex, r0, c0, hh, ww, off, nearest, alpha, dist)
-        ctx.consts = (inv_eps, max_cover, cap)
-        return out
+        total = torch.zeros(B, H, W, dtype=poly.dtype)
+        ink = torch.empty(B, H, W, dtype=poly.dtype)
+        getattr(lib, f"cb_raster_forward_{_suffix(poly.dtype)}")(
+            _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
+            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total),
+            _ptr(ink), torch.get_num_threads())
+        ctx.save_for_backward(poly, gate, ex, fid, r0, c0, hh, ww, off, nearest, alpha, dist, total)
+        ctx.dims, ctx.consts = dims, consts
+        return ink
 
     @staticmethod
-    def backward(ctx, grad_out):  # type: ignore[override]
-        poly, gate, ex, r0, c0, hh, ww, off, nearest, alpha, dist = ctx.saved_tensors
+    def backward(ctx, grad_ink):  # type: ignore[override]
+        poly, gate, ex, fid, r0, c0, hh, ww, off, nearest, alpha, dist, total = ctx.saved_tensors
+        Tn, B, H, W = ctx.dims
         inv_eps, max_cover, cap = ctx.consts
         lib = _get()
-        grad_out = grad_out.contiguous().to(poly.dtype)
-        n, P = poly.shape[0], poly.shape[1]
+        grad_ink = grad_ink.contiguous().to(poly.dtype)
+        n, P = len(fid), poly.shape[1]
+        gtotal = torch.empty_like(total)
         gp = torch.zeros_like(poly)
-        gg = torch.empty_like(gate)
-        ge = torch.empty_like(ex)
-        fn = lib.cb_raster_backward_f32 if poly.dtype == torch.float32 else lib.cb_raster_backward_f64
-        fn(_ptr(poly), _ptr(gate), _ptr(ex), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P, inv_eps,
-           max_cover, cap, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(grad_out), _ptr(gp), _ptr(gg), _ptr(ge),
-           int(ctx.needs_input_grad[2]), torch.get_num_threads())
-        return (gp, gg, ge if ctx.needs_input_grad[2] else None) + (None,) * 13
+        gg = torch.zeros_like(gate)
+        ge = torch.zeros_like(ex)
+        need_ex = bool(ctx.needs_input_grad[2])
+        getattr(lib, f"cb_raster_backward_{_suffix(poly.dtype)}")(
+            _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
+            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total), _ptr(grad_ink),
+            _ptr(gtotal), _ptr(gp), _ptr(gg), _ptr(ge), int(need_ex), torch.get_num_threads())
+        return (gp, gg, ge if need_ex else None) + (None,) * 9
 
 
-def window_logs_total(
-    poly: torch.Tensor, gate: torch.Tensor, exposure: torch.Tensor | None, b: torch.Tensor, r0: torch.Tensor,
-    c0: torch.Tensor, hh: torch.Tensor, ww: torch.Tensor, B: int, H: int, W: int, inv_eps: float, max_cover: float,
+def render_windows(
+    poly: torch.Tensor, gate: torch.Tensor, exposure: torch.Tensor | None, B: int, T: int, H: int, W: int, *,
+    margin_px: float, gate_min: float, full_canvas: bool, inv_eps: float, max_cover: float,
     cap: float = float("inf"),
 ) -> torch.Tensor:
-    """Sum over frames of exposure x log(1 - min(g alpha, max_cover)) on each frame's window.
+    """Ink of eq. (5) from the polygons of B x T frames, each evaluated on its own window.
 
     Args:
-        poly: (n, P, 2) polygons in continuous pixel coordinates (u, v) of the kept frames (CPU,
-            float32 or float64, finite). gate: (n,) gates. exposure: (n,) >= 0 or None (= 1).
-        b: (n,) batch item of each frame. r0, c0, hh, ww: (n,) int64 window origin (row, column)
-            and size, inside the (H, W) canvas, each >= 1.
+        poly: (B T, P, 2) polygons in continuous pixel coordinates (u, v), frame b T + t of batch
+            item b (CPU, float32 or float64). gate: (B T,) gates. exposure: (B T,) >= 0 or None (= 1).
+        B, T, H, W: batch, frames per item, canvas rows and columns.
+        margin_px: window half-margin around each polygon's bounding box, px. gate_min: frames with
+            a lower gate (or a non-finite vertex) are skipped. full_canvas: every kept frame on the
+            whole canvas instead.
         inv_eps: 1 / eps in 1/px. max_cover: coverage clamp below 1. cap: the distance enters as
-            min(d, cap) px (inf: unclamped); each tile of pixels searches only the segments that
-            can be its pixels' nearest within it.
+            min(d, cap) px (inf: unclamped).
 
     Returns:
-        (B, H, W) log-transmittance (<= 0), differentiable w.r.t. ``poly``, ``gate`` and ``exposure``.
+        (B, H, W) coverage 1 - prod_t (1 - g alpha)^ex, differentiable w.r.t. ``poly``, ``gate``
+        and ``exposure``.
     """
     dt = poly.dtype
-    gate = gate.to(dt)  # one dtype for the kernel (e.g. float32 gates with float64 contours)
-    ex = exposure if exposure is not None else torch.ones(len(poly), dtype=dt)
+    poly = poly.contiguous()
+    gate = gate.to(dt).contiguous()  # one dtype for the kernel (e.g. float32 gates with float64 contours)
+    ex = exposure.to(dt).contiguous() if exposure is not None else torch.ones(len(poly), dtype=dt)
+    lib = _get()
     with torch.no_grad():
-        r0, c0, hh, ww, b = (x.to(torch.int64).contiguous() for x in (r0, c0, hh, ww, b))
+        n_all, P = poly.shape[0], poly.shape[1]
+        r0, c0, hh, ww = (torch.empty(n_all, dtype=torch.int64) for _ in range(4))
+        getattr(lib, f"cb_raster_layout_{_suffix(dt)}")(
+            _ptr(poly), _ptr(gate), n_all, P, float(margin_px), float(gate_min), int(full_canvas), int(H), int(W),
+            _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), torch.get_num_threads())
         sizes = hh * ww
-        off = torch.zeros(len(poly), dtype=torch.int64)
-        if len(poly) > 1:
-            off[1:] = torch.cumsum(sizes, 0)[:-1]
-        S = int(sizes.sum()) if len(poly) else 0
-        flat = torch.empty(S, dtype=torch.int64)  # canvas index of every window pixel, written by the kernel
-    total = torch.zeros(B * H * W, dtype=dt)
-    if S:
-        logs = _WindowLogs.apply(poly, gate, ex.to(dt), r0, c0, hh, ww, off, b, int(H), int(W), flat, S,
-                                 float(inv_eps), float(max_cover), float(cap))
-        total = total.index_add(0, flat, logs)
-    return total.reshape(B, H, W)
+        fid = torch.nonzero(sizes).flatten()
+        r0, c0, hh, ww, sizes = r0[fid], c0[fid], hh[fid], ww[fid], sizes[fid]
+        off = torch.zeros(len(fid), dtype=torch.int64)
+        if len(fid) > 1:
+            torch.cumsum(sizes[:-1], 0, out=off[1:])
+        S = int(sizes.sum())
+    return _WindowInk.apply(poly, gate, ex, fid, r0, c0, hh, ww, off, S, (int(T), int(B), int(H), int(W)),
+                            (float(inv_eps), float(max_cover), float(cap)))
