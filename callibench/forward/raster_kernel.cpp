@@ -72,6 +72,20 @@ inline unsigned movemask(M m) {
   return bits;
 }
 
+// Every lane = the minimum over the L = 8 lanes (three butterfly steps).
+template <typename VT>
+inline VT hmin(VT v) {
+  typedef decltype(v < v) IT;
+  const IT s1 = {1, 0, 3, 2, 5, 4, 7, 6}, s2 = {2, 3, 0, 1, 6, 7, 4, 5}, s4 = {4, 5, 6, 7, 0, 1, 2, 3};
+  VT w = __builtin_shuffle(v, s1);
+  v = w < v ? w : v;
+  w = __builtin_shuffle(v, s2);
+  v = w < v ? w : v;
+  w = __builtin_shuffle(v, s4);
+  return w < v ? w : v;
+}
+static_assert(L == 8, "hmin is written for 8 lanes");
+
 template <typename T>
 inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
   const T wx = px - ax, wy = py - ay;
@@ -100,7 +114,8 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
     std::vector<VT> GLX(GV), GHX(GV), GLY(GV), GHY(GV);         // group boxes, L per vector
     std::vector<int> cross;
     std::vector<T> rd2;          // per pixel of a row: squared distance to the nearest segment
-    std::vector<int32_t> rbi;    // and its index
+    std::vector<int32_t> rbi;    // and its index (-1: none within the cap)
+    std::vector<int64_t> above;  // the previous row's rbi
     std::vector<int64_t> xs;
     xs.reserve(P);
     VT lane;
@@ -150,9 +165,9 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
       cross.resize(wf);
       rd2.resize(wf);
       rbi.resize(wf);
+      above.resize(wf);
       int64_t o = off[f];
-      int64_t prev = 0, row_first = 0;  // nearest segment of the previous pixel, of the row's first pixel
-      bool have_prev = false;
+      int64_t prev = -1;  // nearest segment of the previous pixel (-1: none)
       for (int64_t r = 0; r < hh[f]; ++r) {
         const T py = T(r0[f] + r) + T(0.5);
         // Crossing number of the ray to +x, once per row: the edges straddling the row and, for each,
@@ -173,10 +188,12 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
             cross[c] += int(((px - ajx) * syj - wy * sxj) * syj < T(0));
           }
         }
-        if (have_prev) prev = row_first;  // the pixel above the row's first one
         for (int64_t c = 0; c < wf; ++c, ++o) {
           const T px = T(c0[f] + c) + T(0.5);
-          T bound2 = have_prev ? seg_d2(px, py, ax[prev], ay[prev], sx[prev], sy[prev], iee[prev]) : T(INFINITY);
+          // The bound's segment: the nearest of the pixel above (so that the pixels of a row do not wait
+          // on each other), on the first row the previous pixel's.
+          const int64_t seed = r > 0 ? above[c] : prev;
+          T bound2 = seed >= 0 ? seg_d2(px, py, ax[seed], ay[seed], sx[seed], sy[seed], iee[seed]) : T(INFINITY);
           if (bound2 > cap2) bound2 = cap2;
           bound2 = bound2 * T(1.0001) + T(1e-6);  // slack for rounding: searching more is always exact
           VT best = T(INFINITY) + VT{}, bidx_v = T(-1) + VT{};
@@ -205,24 +222,20 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
             }
           }
           // Reduce the lanes: the smallest distance, ties to the smallest segment index.
-          T bd = best[0];
-          T bj = bidx_v[0];
-          for (int l = 1; l < L; ++l) {
-            const bool take = best[l] < bd || (best[l] == bd && bidx_v[l] < bj);
-            bd = take ? best[l] : bd;
-            bj = take ? bidx_v[l] : bj;
-          }
+          const VT bmin = hmin(best);
+          const T bd = bmin[0];
+          const T bj = hmin(best == bmin ? bidx_v : T(INFINITY) + VT{})[0];
           if (bd < T(INFINITY)) {
             prev = int64_t(bj);
-            if (c == 0) row_first = prev;
-            have_prev = true;
             rd2[c] = bd;
             rbi[c] = int32_t(bj);
           } else {  // nothing within the cap
+            prev = -1;
             rd2[c] = cap2;
-            rbi[c] = 0;
+            rbi[c] = -1;
           }
         }
+        for (int64_t c = 0; c < wf; ++c) above[c] = rbi[c];
         // The row's soft coverage, vectorised over its pixels (the search above stays per pixel). The
         // distance is the nearest segment's, sqrt(d^2 + 1e-18) as in the differentiable torch path.
         const int64_t o0 = o - wf;
@@ -241,7 +254,10 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
           ra[c] = alpha;
           rdist[c] = dist;
         }
-        for (int64_t c = 0; c < wf; ++c) nearest[o0 + c] = (cross[c] & 1) ? rbi[c] + 1 : -(rbi[c] + 1);
+        for (int64_t c = 0; c < wf; ++c) {
+          const int32_t j = rbi[c] >= 0 ? rbi[c] : 0;  // (no segment within the cap: no gradient, any index)
+          nearest[o0 + c] = (cross[c] & 1) ? j + 1 : -(j + 1);
+        }
       }
     }
   }
