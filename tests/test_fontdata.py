@@ -309,10 +309,14 @@ def test_cli_show_split_index(data: Path, tmp_path: Path, capsys) -> None:
 # --- SVG path parsing (fontTools.svgLib) --------------------------------------------------------
 
 
-def test_svg_paths_parse_bit_identical_to_the_hand_parser(data: Path) -> None:
-    """Every 30th character of the stroke data flattens to exactly the contours the earlier
-    hand-written M/L/H/V/Q/C/Z parser gave (digest computed with that parser before it was
-    replaced): the script sets and synth outlines built from them are unchanged."""
+def test_svg_paths_flatten_to_the_golden_contours(data: Path) -> None:
+    """Every 30th character of the stroke data flattens to exactly the golden contours (a digest of
+    their float64 bits). History: the first digest was computed with the hand-written M/L/H/V/Q/C/Z
+    parser that fontTools replaced, and held only on AVX-512 CPUs (numpy's ``**3`` is SVML there,
+    libm elsewhere); the Bezier weights are now plain products, the same bits on every CPU, and
+    this digest was computed with them (2026-12-25, on an AVX2 machine). That change moved no
+    data byte: the four script sets' content hashes and the first 30 CalliTraj-synth v2 logs were
+    identical before and after it."""
     import hashlib
     import json
 
@@ -327,7 +331,7 @@ def test_svg_paths_parse_bit_identical_to_the_hand_parser(data: Path) -> None:
             for c in parse_svg_path(d):
                 h.update(np.ascontiguousarray(c, dtype="<f8").tobytes())
                 h.update(b"|")
-    assert (len(chars), h.hexdigest()[:16]) == (320, "5e5a98d649a791e6")
+    assert (len(chars), h.hexdigest()[:16]) == (320, "068681b7d5afe908")
 
 
 def test_svg_path_commands_by_hand() -> None:

@@ -42,13 +42,17 @@ def _segments_for(length: float, tol: float) -> int:
 def _quad(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, tol: float) -> np.ndarray:
     n = _segments_for(np.linalg.norm(p1 - p0) + np.linalg.norm(p2 - p1), tol)
     t = np.linspace(0.0, 1.0, n + 1)[1:, None]
-    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * p1 + t**2 * p2
+    mt = 1 - t
+    # Bernstein weights as plain products, not ``**``: numpy's float64 power with an exponent other
+    # than 2 is SIMD (SVML) on AVX-512 CPUs and libm elsewhere, which differ in the last bit.
+    return (mt * mt) * p0 + (2 * mt * t) * p1 + (t * t) * p2
 
 
 def _cubic(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, p3: np.ndarray, tol: float) -> np.ndarray:
     n = _segments_for(np.linalg.norm(p1 - p0) + np.linalg.norm(p2 - p1) + np.linalg.norm(p3 - p2), tol)
     t = np.linspace(0.0, 1.0, n + 1)[1:, None]
-    return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    mt = 1 - t  # plain products, the same bits on every CPU (see _quad)
+    return (mt * mt * mt) * p0 + (3 * mt * mt * t) * p1 + (3 * mt * t * t) * p2 + (t * t * t) * p3
 
 
 class _FlatteningPen:
