@@ -13,6 +13,7 @@ from callibench.contact import F_DIM
 from callibench.forward import raster_native
 from callibench.forward.raster import (
     RasterSettings,
+    boundary_weights,
     downsample_coverage,
     image_loss,
     render_contours,
@@ -183,3 +184,41 @@ def test_clamped_distance_gradcheck():
     assert torch.autograd.gradcheck(lambda p, g: render_contours(p, g, cv, st), (poly, gate), atol=1e-6)
     with pytest.raises(ValueError, match="sdf_clamp"):
         render_contours(poly, gate, cv, RasterSettings(backend="native", sdf_clamp=0.0))
+
+
+def _loss_case(dtype):
+    """Predictions with clamped pixels (0 and 1), pixels equal to the target, and an image whose
+    target has no boundary (all paper: its boundary term is left out of the mean)."""
+    g = torch.Generator().manual_seed(8)
+    pred = torch.rand(3, 24, 20, generator=g, dtype=torch.float64)
+    tgt = (torch.rand(3, 24, 20, generator=g, dtype=torch.float64) > 0.6).double()
+    tgt[2] = 0.0
+    pred[0, :3] = 0.0
+    pred[1, :2] = 1.0
+    pred[0, 5, :4] = tgt[0, 5, :4]
+    w = torch.from_numpy(boundary_weights(tgt.numpy())).double()
+    return pred.to(dtype), tgt.to(dtype), w.to(dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_native_image_loss_equals_the_torch_expression(dtype):
+    pred, tgt, w = _loss_case(dtype)
+    tol = 1e-12 if dtype == torch.float64 else 2e-5
+    out = {}
+    for backend in ("auto", "torch"):
+        p = pred.clone().requires_grad_()
+        terms = image_loss(p, tgt, w, lambda_bd=0.7, backend=backend)
+        # A weighted sum of every term, so that each one's gradient is checked.
+        (terms["loss"] + 0.3 * terms["bce"] - 0.2 * terms["dice"] + 0.5 * terms["l1"] + 1.5 * terms["bd"]).backward()
+        out[backend] = ({k: float(v.detach()) for k, v in terms.items()}, p.grad)
+    (va, ga), (vt, gt) = out["auto"], out["torch"]
+    for k in vt:
+        assert va[k] == pytest.approx(vt[k], rel=tol, abs=tol), k
+    assert float((ga - gt).abs().max()) <= tol * float(gt.abs().max())
+
+
+def test_native_image_loss_gradcheck():
+    pred, tgt, w = _loss_case(torch.float64)
+    pred = pred[:, :6, :5].clamp(0.05, 0.95).clone().requires_grad_()  # off the clamp's kinks
+    tgt, w = tgt[:, :6, :5], w[:, :6, :5]
+    assert torch.autograd.gradcheck(lambda p: torch.stack(list(image_loss(p, tgt, w).values())), (pred,))

@@ -475,6 +475,7 @@ def image_loss(
     lambda_bd: float = 1.0,
     d0_px: float = 3.0,
     eps: float = 1e-6,
+    backend: str = "auto",
 ) -> dict[str, torch.Tensor]:
     """The image loss of eq. (6): L = BCE + Dice + 0.25 L1 + lambda_bd L_bd.
 
@@ -486,6 +487,10 @@ def image_loss(
         lambda_bd: weight of the boundary term.
         d0_px: decay length of the boundary weights when they are computed here, px.
         eps: clamp of ``pred`` inside the logs and smoothing of Dice.
+        backend: "auto" (default): the native kernel (:func:`raster_native.image_loss_terms`: two fused
+            passes per image, sums in double) for CPU float32/float64 ``pred`` with constant target and
+            weights, where it builds, else "torch": the autograd expression below (the reference it
+            is tested against; same values and gradients to rounding).
 
     Returns:
         dict with ``loss`` and its terms ``bce``, ``dice``, ``l1``, ``bd`` (scalars):
@@ -495,9 +500,18 @@ def image_loss(
     """
     if pred.shape != target.shape or pred.ndim != 3:
         raise ValueError(f"pred and target must both be (B, H, W); got {tuple(pred.shape)} and {tuple(target.shape)}")
+    if backend not in ("auto", "torch"):
+        raise ValueError(f"image_loss backend must be 'auto' or 'torch', got {backend!r}")
     target = target.to(pred.dtype)
     if weights is None:
         weights = torch.from_numpy(boundary_weights(target.detach().cpu().numpy(), d0_px)).to(pred)
+    if backend == "auto" and pred.device.type == "cpu" and pred.dtype in (torch.float32, torch.float64) \
+            and not target.requires_grad and not weights.requires_grad:
+        from . import raster_native
+
+        if raster_native.available():
+            names = ("loss", "bce", "dice", "l1", "bd")
+            return dict(zip(names, raster_native.image_loss_terms(pred, target, weights, lambda_bd, eps)))
     p = pred.clamp(eps, 1.0 - eps)
     bce_map = -(target * torch.log(p) + (1.0 - target) * torch.log1p(-p))
     bce = bce_map.mean()

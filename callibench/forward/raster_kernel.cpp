@@ -30,7 +30,11 @@ float expf(float);
 #pragma omp declare simd notinbranch
 float log1pf(float);
 #pragma omp declare simd notinbranch
+float logf(float);
+#pragma omp declare simd notinbranch
 double exp(double);
+#pragma omp declare simd notinbranch
+double log(double);
 #pragma omp declare simd notinbranch
 double log1p(double);
 }
@@ -406,6 +410,61 @@ void backward(const T* poly, const T* gate, const T* ex, const int64_t* fid, con
   }
 }
 
+// The image loss of eq. (6) (raster.image_loss) in two passes over each image. loss_sums: per image b,
+// sums[b] = (sum BCE, sum p t, sum p, sum t, sum |p - t|, sum w BCE, sum w), accumulated in double, with
+// BCE = -(t log q + (1 - t) log1p(-q)), q = clamp(p, eps, 1 - eps). loss_grad: d loss / d p from the
+// per-image coefficients the caller derives from those sums:
+//     g = dBCE/dq [q = p] (a + bw[b] w) + k1[b] t + k0[b] + l1c sign(p - t),
+// dBCE/dq = -t / q + (1 - t) / (1 - q), zero where the clamp is active (as torch.clamp's gradient).
+template <typename T>
+void loss_sums(const T* pred, const T* tgt, const T* w, int64_t B, int64_t N, double eps_d, double* sums,
+               int nthreads) {
+  const T eps = T(eps_d), hi = T(1) - T(eps_d);
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
+  for (int64_t b = 0; b < B; ++b) {
+    const T* p = pred + b * N;
+    const T* t = tgt + b * N;
+    const T* wb = w + b * N;
+    double s_bce = 0, s_pt = 0, s_p = 0, s_t = 0, s_abs = 0, s_wbce = 0, s_w = 0;
+#pragma omp simd reduction(+ : s_bce, s_pt, s_p, s_t, s_abs, s_wbce, s_w)
+    for (int64_t i = 0; i < N; ++i) {
+      const T q = p[i] < eps ? eps : (p[i] > hi ? hi : p[i]);
+      const T bce = -(t[i] * std::log(q) + (T(1) - t[i]) * std::log1p(-q));
+      s_bce += double(bce);
+      s_pt += double(p[i] * t[i]);
+      s_p += double(p[i]);
+      s_t += double(t[i]);
+      s_abs += double(std::fabs(p[i] - t[i]));
+      s_wbce += double(wb[i] * bce);
+      s_w += double(wb[i]);
+    }
+    double* o = sums + b * 7;
+    o[0] = s_bce; o[1] = s_pt; o[2] = s_p; o[3] = s_t; o[4] = s_abs; o[5] = s_wbce; o[6] = s_w;
+  }
+}
+
+template <typename T>
+void loss_grad(const T* pred, const T* tgt, const T* w, int64_t B, int64_t N, double eps_d, double a_d,
+               const double* bw, const double* k1, const double* k0, double l1c_d, T* grad, int nthreads) {
+  const T eps = T(eps_d), hi = T(1) - T(eps_d), a = T(a_d), l1c = T(l1c_d);
+#pragma omp parallel for schedule(dynamic, 1) num_threads(nthreads)
+  for (int64_t b = 0; b < B; ++b) {
+    const T* p = pred + b * N;
+    const T* t = tgt + b * N;
+    const T* wb = w + b * N;
+    T* g = grad + b * N;
+    const T bwb = T(bw[b]), k1b = T(k1[b]), k0b = T(k0[b]);
+#pragma omp simd
+    for (int64_t i = 0; i < N; ++i) {
+      const T d = p[i] - t[i];
+      const bool free = p[i] >= eps && p[i] <= hi;
+      const T dbce = free ? (-t[i] / p[i] + (T(1) - t[i]) / (T(1) - p[i])) : T(0);
+      const T sgn = d > T(0) ? T(1) : (d < T(0) ? T(-1) : T(0));
+      g[i] = dbce * (a + bwb * wb[i]) + k1b * t[i] + k0b + l1c * sgn;
+    }
+  }
+}
+
 }  // namespace
 
 extern "C" {
@@ -439,4 +498,16 @@ extern "C" {
   }
 CB_ENTRIES(float, f32)
 CB_ENTRIES(double, f64)
+#define CB_LOSS(T, S)                                                                                                 \
+  void cb_image_loss_sums_##S(const T* pred, const T* tgt, const T* w, int64_t B, int64_t N, double eps,             \
+                              double* sums, int nthreads) {                                                         \
+    loss_sums<T>(pred, tgt, w, B, N, eps, sums, nthreads);                                                          \
+  }                                                                                                                 \
+  void cb_image_loss_grad_##S(const T* pred, const T* tgt, const T* w, int64_t B, int64_t N, double eps, double a,   \
+                              const double* bw, const double* k1, const double* k0, double l1c, T* grad,            \
+                              int nthreads) {                                                                       \
+    loss_grad<T>(pred, tgt, w, B, N, eps, a, bw, k1, k0, l1c, grad, nthreads);                                      \
+  }
+CB_LOSS(float, f32)
+CB_LOSS(double, f64)
 }

@@ -11,6 +11,9 @@ three kernel calls (``raster_kernel.cpp``, compiled on first use by :mod:`callib
   item's log-transmittance canvas in frame order and turned into ink = 1 - exp(total);
 * backward: from d loss / d ink to the polygons, gates and exposures, over those window pixels only.
 
+:func:`image_loss_terms` computes the image loss of eq. (6) and its gradient in two passes per image
+(per-image sums in double, then the per-pixel gradient from them).
+
 The per-pixel work (nearest of the 128 segments, crossing parity, sigmoid, log) and its backward
 (through the nearest segment only: the gradient of a minimum is the gradient of its minimiser, as
 in :func:`callibench.forward.raster.polygon_sdf`) run in C. The forward pass keeps, per window
@@ -30,7 +33,7 @@ import torch
 
 from . import native
 
-__all__ = ["available", "unavailable_reason", "render_windows", "library_path"]
+__all__ = ["available", "unavailable_reason", "render_windows", "image_loss_terms", "library_path"]
 
 _configured = False
 
@@ -45,6 +48,8 @@ def _get() -> ctypes.CDLL | None:
             frame = [p, p, p, p, p, p, p, p, p, i64, i64, dbl, dbl, dbl, i64, i64, i64, i64]
             getattr(lib, f"cb_raster_forward_{s}").argtypes = frame + [p, p, p, p, p, p, i32]
             getattr(lib, f"cb_raster_backward_{s}").argtypes = frame + [p, p, p, p, p, p, p, p, p, i32, i32]
+            getattr(lib, f"cb_image_loss_sums_{s}").argtypes = [p, p, p, i64, i64, dbl, p, i32]
+            getattr(lib, f"cb_image_loss_grad_{s}").argtypes = [p, p, p, i64, i64, dbl, dbl, p, p, p, dbl, p, i32]
         _configured = True
     return lib
 
@@ -157,3 +162,56 @@ def render_windows(
         S = int(sizes.sum())
     return _WindowInk.apply(poly, gate, ex, fid, r0, c0, hh, ww, off, S, (int(T), int(B), int(H), int(W)),
                             (float(inv_eps), float(max_cover), float(cap)))
+
+
+class _ImageLoss(torch.autograd.Function):
+    """(pred, target, weights) -> (loss, bce, dice, l1, bd) of eq. (6), in two kernel passes per image;
+    differentiable w.r.t. ``pred`` only (all five outputs)."""
+
+    @staticmethod
+    def forward(ctx, pred, target, weights, lambda_bd, eps):  # type: ignore[override]
+        lib = _get()
+        B, N = pred.shape[0], pred[0].numel()
+        sums = torch.empty(B, 7, dtype=torch.float64)
+        getattr(lib, f"cb_image_loss_sums_{_suffix(pred.dtype)}")(
+            _ptr(pred), _ptr(target), _ptr(weights), B, N, float(eps), _ptr(sums), torch.get_num_threads())
+        s_bce, s_pt, s_p, s_t, s_abs, s_wbce, s_w = sums.unbind(1)
+        n_tot = B * N
+        S1 = s_p + s_t + 1.0
+        has = s_w > 0
+        n_has = int(has.sum())
+        bce = s_bce.sum() / n_tot
+        dice = (1.0 - (2.0 * s_pt + 1.0) / S1).mean()
+        l1 = s_abs.sum() / n_tot
+        bd = (s_wbce / s_w.clamp_min(1e-12))[has].mean() if n_has else s_bce.new_zeros(())
+        loss = bce + dice + 0.25 * l1 + lambda_bd * bd
+        ctx.save_for_backward(pred, target, weights)
+        ctx.stats = (s_pt, S1, s_w, has, n_has, n_tot, float(lambda_bd), float(eps))
+        return tuple(x.to(pred.dtype) for x in (loss, bce, dice, l1, bd))
+
+    @staticmethod
+    def backward(ctx, g_loss, g_bce, g_dice, g_l1, g_bd):  # type: ignore[override]
+        pred, target, weights = ctx.saved_tensors
+        s_pt, S1, s_w, has, n_has, n_tot, lam, eps = ctx.stats
+        gl, gb, gd, g1, gw = (float(g) for g in (g_loss, g_bce, g_dice, g_l1, g_bd))
+        B = pred.shape[0]
+        cd = gl + gd
+        k1 = (-2.0 * cd / (B * S1)).contiguous()
+        k0 = (cd * (2.0 * s_pt + 1.0) / (B * S1 * S1)).contiguous()
+        bw = ((lam * gl + gw) * has.double() / (s_w.clamp_min(1e-12) * max(n_has, 1))).contiguous()
+        grad = torch.empty_like(pred)
+        getattr(_get(), f"cb_image_loss_grad_{_suffix(pred.dtype)}")(
+            _ptr(pred), _ptr(target), _ptr(weights), B, pred[0].numel(), eps, (gl + gb) / n_tot, _ptr(bw), _ptr(k1),
+            _ptr(k0), (0.25 * gl + g1) / n_tot, _ptr(grad), torch.get_num_threads())
+        return grad, None, None, None, None
+
+
+def image_loss_terms(
+    pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, lambda_bd: float, eps: float,
+) -> tuple[torch.Tensor, ...]:
+    """(loss, bce, dice, l1, bd) of :func:`callibench.forward.raster.image_loss` for (B, H, W) CPU
+    float32/float64 ``pred`` (differentiable) and constant ``target`` and ``weights`` of its dtype."""
+    pred = pred.contiguous()
+    target = target.to(pred.dtype).contiguous()
+    weights = weights.to(pred.dtype).contiguous()
+    return _ImageLoss.apply(pred, target, weights, float(lambda_bd), float(eps))
