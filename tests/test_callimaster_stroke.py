@@ -316,3 +316,19 @@ def test_stage3_loss_has_finite_gradients_through_the_frozen_surrogate():
     out = loss(m, {"image": torch.rand(2, 32, 32), "target": target, "medians": med})
     out["loss"].backward()
     assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
+
+
+def test_eval_stroke_paired_against_another_run():
+    """--against: this run's Stage III minus the other run's on the same strokes, per stroke; refused
+    when the other run evaluated other strokes or saved no per-stroke values."""
+    from callibench.baselines.callimaster.eval_stroke import paired_against
+
+    mine = {"font": {"stage3": {"ink_iou": np.array([0.5, 0.4, 0.3])}}}
+    data = {"font": {"chars": "abc"}}
+    other = {"data": data, "per_stroke": {"font": {"stage3": {"ink_iou": [0.4, 0.4, 0.5]}}}}
+    d = paired_against(mine, other, data)["font"]["ink_iou"]
+    assert abs(d["mean"] - (0.1 + 0.0 - 0.2) / 3) < 1e-12 and (d["wins"], d["ties"], d["losses"], d["n"]) == (1, 1, 1, 3)
+    with pytest.raises(ValueError, match="different strokes"):
+        paired_against(mine, other, {"font": {"chars": "abd"}})
+    with pytest.raises(ValueError, match="no per_stroke"):
+        paired_against(mine, {"data": data}, data)

@@ -24,7 +24,10 @@ Metrics per stroke:
 
 Reported: mean and 95 % percentile-bootstrap interval per stage and set, and the paired
 difference Stage III - Stage II (bootstrap of the per-stroke differences, wins / ties /
-losses). Writes ``OUT/stroke_eval.json``, ``OUT/stroke_eval.md`` and ``OUT/stroke_eval.png``.
+losses). Writes ``OUT/stroke_eval.json`` (with every stroke's values under ``per_stroke``),
+``OUT/stroke_eval.md`` and ``OUT/stroke_eval.png``. ``--against OTHER/stroke_eval.json`` adds the paired
+difference of this run's Stage III minus that run's Stage III on the same strokes (e.g. Stage III
+trained through another surrogate); the two runs must have evaluated the same strokes.
 """
 
 from __future__ import annotations
@@ -105,6 +108,25 @@ def summarize(per: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
     return out
 
 
+def paired_against(per: dict[str, dict[str, dict[str, np.ndarray]]], other: dict[str, Any],
+                   data: dict[str, Any]) -> dict[str, Any]:
+    """Per set, this run's Stage III minus ``other``'s (a stroke_eval.json with ``per_stroke``) on the
+    same strokes: bootstrap mean / interval and wins (this run higher) / ties / losses per metric.
+    Raises ValueError when the other run evaluated different strokes or has no per-stroke values."""
+    if "per_stroke" not in other:
+        raise ValueError("--against: that stroke_eval.json has no per_stroke values (made before they were saved); rerun it")
+    if other.get("data") != data:
+        raise ValueError("--against: the two runs evaluated different strokes (their 'data' records differ)")
+    out: dict[str, Any] = {}
+    for name in per:
+        diff = {}
+        for k, v in per[name]["stage3"].items():
+            d = np.asarray(v) - np.asarray(other["per_stroke"][name]["stage3"][k])
+            diff[k] = dict(_ci(d), wins=int((d > 1e-9).sum()), ties=int((np.abs(d) <= 1e-9).sum()), losses=int((d < -1e-9).sum()))
+        out[name] = diff
+    return out
+
+
 def _figure(path: Path, rows: list[tuple[str, list[np.ndarray]]], cols: list[str]) -> None:
     import matplotlib
 
@@ -151,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--planned-n", type=int, default=None, help="see train.py --planned-n")
     ap.add_argument("--out", default=str(HERE / "results"))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--against", default=None, help="another run's stroke_eval.json: add this Stage III minus its Stage III, paired")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
     command = "python -m callibench.baselines.callimaster.eval_stroke " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
@@ -197,7 +220,12 @@ def main(argv: list[str] | None = None) -> int:
         "data": {"synth": synth.sources, "font": dict(font.sources, chars="".join(held))},
         "skipped": {"synth": dict(synth.skipped), "font": dict(font.skipped)},
         "time_s": round(time.time() - t0, 1),
+        "per_stroke": {name: {st: {k: [float(x) for x in v] for k, v in m.items()} for st, m in d.items()}
+                       for name, d in per.items()},
     }
+    if args.against:
+        result["against"] = {"file": str(args.against),
+                             "stage3_minus_their_stage3": paired_against(per, json.loads(Path(args.against).read_text("utf-8")), result["data"])}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "stroke_eval.json", json.dumps(result, indent=1, ensure_ascii=False) + "\n")
@@ -242,6 +270,12 @@ def _markdown(r: dict[str, Any]) -> str:
     for name in ("synth", "font"):
         for k, d in r[name]["stage3_minus_stage2"].items():
             lines.append(f"| {name} | {k} | {_fmt(d)} | {d['wins']} / {d['ties']} / {d['losses']} |")
+    if "against" in r:
+        lines += ["", f"Paired difference, this run's Stage II + III minus that of `{r['against']['file']}` on the same strokes:", "",
+                  "| set | metric | difference | higher / equal / lower |", "|---|---|---|---|"]
+        for name, diff in r["against"]["stage3_minus_their_stage3"].items():
+            for k, d in diff.items():
+                lines.append(f"| {name} | {k} | {_fmt(d)} | {d['wins']} / {d['ties']} / {d['losses']} |")
     return "\n".join(lines) + "\n"
 
 

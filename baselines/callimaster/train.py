@@ -139,12 +139,12 @@ def _fit(*args: Any, **kw: Any):
     return fit(*args, **kw)
 
 
-def _loop_config(st: dict[str, Any], device: str, seed: int, max_steps: int | None):
+def _loop_config(st: dict[str, Any], device: str, seed: int, max_steps: int | None, progress: bool = True):
     from callibench.training import LoopConfig
 
     return LoopConfig(epochs=int(st["epochs"]), batch_size=int(st["batch_size"]), lr=float(st["lr"]),
                       weight_decay=float(st.get("weight_decay", 0.0)), seed=seed, device=device,
-                      checkpoint_every=int(st.get("checkpoint_every", 50)), max_steps=max_steps)
+                      checkpoint_every=int(st.get("checkpoint_every", 50)), max_steps=max_steps, progress=progress)
 
 
 def _code_version() -> str:
@@ -168,7 +168,7 @@ def run_stage2(args: argparse.Namespace, conf: dict[str, Any], log) -> Path:
     model = StrokePredictor(mc, norm)
     src = SynthStrokeData(data, norm, shift_px=int(st.get("shift_px", 0)), seed=args.seed)
     run_info = {"stage": 2, "model": mc.to_dict(), "normalization": norm.to_dict(), "settings": st, "data": data.sources}
-    res = _fit(model, stage2_loss, src, _loop_config(st, args.device, args.seed, args.max_steps), Path(args.run_dir) / f"stage2-{mc.name}",
+    res = _fit(model, stage2_loss, src, _loop_config(st, args.device, args.seed, args.max_steps, not args.quiet), Path(args.run_dir) / f"stage2-{mc.name}",
                run_info=run_info, data_hash=data.sources["logs_hash"], command=args.command, log=log, log_every=1)
     out = Path(args.out) / f"stage2-{mc.name}"
     if res.finished:
@@ -201,7 +201,7 @@ def run_stage3(args: argparse.Namespace, conf: dict[str, Any], log) -> Path:
                 "settings": st, "data": {k: v for k, v in sources.items() if k != "chars"}}
     loss = make_stage3_loss(surrogate, int(st["render_px"]), float(st["lambda_mid"]), int(st.get("max_frames", 480)))
     torch.manual_seed(args.seed)
-    res = _fit(model, loss, FontStrokeData(data), _loop_config(st, args.device, args.seed, args.max_steps),
+    res = _fit(model, loss, FontStrokeData(data), _loop_config(st, args.device, args.seed, args.max_steps, not args.quiet),
                Path(args.run_dir) / f"stage3-{mc.name}", run_info=run_info, data_hash=data.sources["chars_hash"],
                command=args.command, log=log, log_every=1)
     out = Path(args.out) / f"stage3-{mc.name}"
