@@ -28,3 +28,23 @@ def test_kernels_keep_subnormals():
     if n_loaded == "0":
         pytest.skip("no native kernel could be built here (no C++ compiler)")
     assert float(x) == pytest.approx(1e-40, rel=1e-3), "a kernel switched the process to flush-to-zero"
+
+
+FALLBACK = """
+from callibench.forward import native
+native._VARIANTS["raster"] = [["-lcallibench_no_such_library"], ["-fno-math-errno"]]
+lib = native.load("raster")
+print(lib is not None, native._variant.get("raster"), native.reason("raster"))
+"""
+
+
+def test_a_variant_that_does_not_build_falls_back_to_the_next(tmp_path):
+    import os
+
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
+    r = subprocess.run([sys.executable, "-c", FALLBACK], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr
+    if r.stdout.split()[0] == "False" and "no C++ compiler" in r.stdout:
+        pytest.skip("no C++ compiler here")
+    loaded, variant = r.stdout.split()[:2]
+    assert loaded == "True" and variant == "1", r.stdout

@@ -27,12 +27,37 @@ _FLAGS = ["-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17"]
 # whose constructor sets flush-to-zero / denormals-are-zero for the whole process when the kernel
 # is loaded, changing every other float computation in it (the simulator, the metrics). The scan
 # has no infinities or NaNs, so reassociation alone (vectorised sums) is safe there.
-# The raster kernel's per-row coverage loop calls exp and log1p: with libmvec (glibc >= 2.35 on x86-64,
-# CB_MVEC declares its vector variants) and -fno-math-errno (no errno, so the calls vectorise) they run
-# 4-8 lanes at a time; otherwise (another libc) the same source builds with scalar calls.
+# Vector math. exp / log / log1p inside the kernels' SIMD loops (the scan's exp(delta A), the raster
+# kernel's sigmoid and log1p) vectorise only where the compiler knows SIMD variants of them: glibc's
+# libmvec (glibc >= 2.35 on x86-64) has them, but math.h declares them only under -ffast-math. The
+# variant "@mvec" therefore pre-includes the declarations below (``-include``, written beside the cache)
+# and links -lmvec; -fno-math-errno lets the calls vectorise. Where that does not build (another libc),
+# the next variant builds the same source with scalar calls. The kernels' sources are unchanged by it.
+_MVEC = "@mvec"
+_MVEC_DECLS = """#include <math.h>
+#ifdef __cplusplus
+extern "C" {
+#endif
+#pragma omp declare simd notinbranch
+float expf(float);
+#pragma omp declare simd notinbranch
+double exp(double);
+#pragma omp declare simd notinbranch
+float logf(float);
+#pragma omp declare simd notinbranch
+double log(double);
+#pragma omp declare simd notinbranch
+float log1pf(float);
+#pragma omp declare simd notinbranch
+double log1p(double);
+#ifdef __cplusplus
+}
+#endif
+"""
+_SCAN = ["-fno-math-errno", "-fno-trapping-math", "-fno-signed-zeros", "-fassociative-math"]
 _VARIANTS = {
-    "scan": [["-fno-math-errno", "-fno-trapping-math", "-fno-signed-zeros", "-fassociative-math"]],
-    "raster": [["-fno-math-errno", "-DCB_MVEC", "-lmvec"], ["-fno-math-errno"]],
+    "scan": [_SCAN + [_MVEC], _SCAN],
+    "raster": [["-fno-math-errno", _MVEC], ["-fno-math-errno"]],
 }
 _loaded: dict[str, ctypes.CDLL | None] = {}
 _reasons: dict[str, str] = {}
@@ -49,9 +74,30 @@ def library_path(name: str, variant: int | None = None) -> Path:
     if variant is None:
         variant = _variant.get(name, 0)
     src = Path(__file__).with_name(f"{name}_kernel.cpp")
-    key = hashlib.sha256(src.read_bytes() + " ".join(_FLAGS + _variants(name)[variant]).encode()).hexdigest()[:16]
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "callibench"
-    return cache / f"{name}_kernel-{key}.so"
+    flags = _variants(name)[variant]
+    extra = _MVEC_DECLS if _MVEC in flags else ""
+    key = hashlib.sha256(src.read_bytes() + " ".join(_FLAGS + flags).encode() + extra.encode()).hexdigest()[:16]
+    return _cache_dir() / f"{name}_kernel-{key}.so"
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "callibench"
+
+
+def _expand(flags: list[str], tmpdir: str) -> tuple[list[str], list[str]]:
+    """(compiler options, libraries) of a flag variant, "@mvec" expanded to its header and library."""
+    opts, libs = [], []
+    for f in flags:
+        if f == _MVEC:
+            header = Path(tmpdir) / "mvec_simd_decls.h"
+            header.write_text(_MVEC_DECLS)
+            opts += ["-include", str(header)]
+            libs.append("-lmvec")
+        elif f.startswith("-l"):
+            libs.append(f)  # libraries after the source, as the linker resolves them in order
+        else:
+            opts.append(f)
+    return opts, libs
 
 
 def _build_variant(name: str, variant: int) -> ctypes.CDLL:
@@ -65,12 +111,10 @@ def _build_variant(name: str, variant: int) -> ctypes.CDLL:
         fd, tmp = tempfile.mkstemp(prefix=f".{name}_kernel-", suffix=".so", dir=so.parent)
         os.close(fd)
         try:
-            # Libraries (-l...) after the source, as the linker resolves them in order.
-            flags = _variants(name)[variant]
-            opts = [f for f in flags if not f.startswith("-l")]
-            libs = [f for f in flags if f.startswith("-l")]
-            p = subprocess.run([cxx, *_FLAGS, *opts, "-o", tmp, str(src), *libs], capture_output=True, text=True,
-                               timeout=300)
+            with tempfile.TemporaryDirectory(dir=so.parent) as work:
+                opts, libs = _expand(_variants(name)[variant], work)
+                p = subprocess.run([cxx, *_FLAGS, *opts, "-o", tmp, str(src), *libs], capture_output=True, text=True,
+                                   timeout=300)
             if p.returncode != 0:
                 raise RuntimeError(f"{cxx} failed on {src.name}: {p.stderr.strip()[-500:]}")
             os.replace(tmp, so)

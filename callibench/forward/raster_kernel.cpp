@@ -21,31 +21,15 @@
 #include <immintrin.h>
 #endif
 
-#ifdef CB_MVEC
-// glibc's vector math (libmvec) for the per-row coverage loop: declared SIMD here because math.h only
-// declares them with -ffast-math, which this kernel must not use (see native.py).
-extern "C" {
-#pragma omp declare simd notinbranch
-float expf(float);
-#pragma omp declare simd notinbranch
-float log1pf(float);
-#pragma omp declare simd notinbranch
-float logf(float);
-#pragma omp declare simd notinbranch
-double exp(double);
-#pragma omp declare simd notinbranch
-double log(double);
-#pragma omp declare simd notinbranch
-double log1p(double);
-}
-#endif
+// exp, log and log1p in the SIMD loops below vectorise where native.py's "@mvec" build variant declares
+// glibc's vector variants (libmvec); otherwise they are scalar calls.
 
 namespace {
 
 // Segment pruning per pixel (exact). The segments are grouped L by L along the contour (L = the lanes
 // of one vector below), each group with its bounding box. A pixel's nearest distance is at most its
-// distance U to the segment that was nearest for the previously visited pixel (a neighbour), so only
-// groups whose box lies within U of the pixel are searched: a segment of another group is strictly
+// distance U to the segment that was nearest for a neighbour (the pixel above; on a window's first row
+// the previous pixel), so only groups whose box lies within U of the pixel are searched: a segment of another group is strictly
 // farther than the minimum and can be neither the minimiser nor, in index order, the first minimiser
 // (the same segment, the same bits). With a clamp (cap < inf: the distance enters as min(dist, cap))
 // the search radius is at most cap; a pixel with no group within it is at min(dist, cap) = cap.
