@@ -10,7 +10,10 @@ Per trajectory (wall time of the batch / batch size), both sides at batch B and 
   the renderer of the reference implementation (``RasterSettings(backend="torch")``, the chunked
   torch renderer this benchmark timed before the native window kernel) and with the default
   renderer at each training resolution (``--train-px``, default 256 and 128: rendered on
-  :func:`training_canvas` against the target area-averaged to it). ``speedup_fwd_bwd_<px>`` is the
+  :func:`training_canvas` against the target area-averaged to it). The reference renderer runs
+  with the loss as it was (``image_loss(backend="torch")``, the autograd expression), the default
+  renderer with the default (native) loss; both compute the target's boundary weights inside the
+  step, as a training step does. ``speedup_fwd_bwd_<px>`` is the
   torch renderer's time over the default renderer's (both with the surrogate's default scan), and
   ``speedup_fwd_bwd_<px>_vs_before`` the time of the forward model as it was before the native
   kernels (torch renderer and the chunked torch scan, ``scan="sequential"``) over the default one,
@@ -180,7 +183,11 @@ def main() -> None:
             q = quat.clone().requires_grad_()
             o = model(p, q)
             ink = render_states(o["c"], o["mu"], o["sigma"], o["F"], training_canvas(canvas, px), settings)
-            image_loss(ink, targets[px][sl] if px in targets else downsample_coverage(tgt, px))["loss"].backward()
+            # The reference renderer with the loss as it was (the autograd expression); the default with
+            # the default (native) loss.
+            loss_backend = "torch" if settings.backend == "torch" else "auto"
+            tg = targets[px][sl] if px in targets else downsample_coverage(tgt, px)
+            image_loss(ink, tg, backend=loss_backend)["loss"].backward()
 
         def sur_ink_ref():
             with torch.no_grad():
