@@ -63,6 +63,15 @@ inline unsigned movemask(M m) {
 // Every lane = the minimum over the L = 8 lanes (three butterfly steps).
 template <typename VT>
 inline VT hmin(VT v) {
+#if defined(__AVX__)
+  if constexpr (sizeof(v[0]) == 4 && sizeof(VT) == 32) {  // float x 8: in-lane swaps, then the halves
+    __m256 x = __m256(v);
+    x = _mm256_min_ps(x, _mm256_permute_ps(x, 0xB1));
+    x = _mm256_min_ps(x, _mm256_permute_ps(x, 0x4E));
+    x = _mm256_min_ps(x, _mm256_permute2f128_ps(x, x, 1));
+    return VT(x);
+  }
+#endif
   typedef decltype(v < v) IT;
   const IT s1 = {1, 0, 3, 2, 5, 4, 7, 6}, s2 = {2, 3, 0, 1, 6, 7, 4, 5}, s4 = {4, 5, 6, 7, 0, 1, 2, 3};
   VT w = __builtin_shuffle(v, s1);
@@ -97,7 +106,6 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
   const T far = T(1e15);                   // padding segment far from every pixel (finite: no inf - inf)
 #pragma omp parallel num_threads(nthreads)
   {
-    std::vector<T> AX(P), AY(P), BY(P), EX(P), EY(P), IEE(P);
     std::vector<VT> SAX(G), SAY(G), SBY(G), SEX(G), SEY(G), SIEE(G);  // segments, a group per vector
     std::vector<VT> GLX(GV), GHX(GV), GLY(GV), GHY(GV);         // group boxes, L per vector
     std::vector<int> cross;
@@ -111,44 +119,41 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
 #pragma omp for schedule(dynamic, 4)
     for (int64_t f = 0; f < n; ++f) {
       const T* pf = poly + fid[f] * P * 2;
-      for (int64_t q = 0; q < GV; ++q) {
-        for (int l = 0; l < L; ++l) {
-          GLX[q][l] = GLY[q][l] = far;
-          GHX[q][l] = GHY[q][l] = -far;
-        }
-      }
+      // Segments j -> j + 1 (closed), L per vector; padding lanes far away and of zero length.
       for (int64_t q = 0; q < G; ++q) {
+        VT bx;
         for (int l = 0; l < L; ++l) {
-          SAX[q][l] = SAY[q][l] = SBY[q][l] = far;
-          SEX[q][l] = SEY[q][l] = T(0);
-          SIEE[q][l] = T(1);
+          const int64_t j = q * L + l, k = (j + 1 >= P) ? 0 : j + 1;
+          const bool real = j < P;
+          SAX[q][l] = real ? pf[2 * j] : far;
+          SAY[q][l] = real ? pf[2 * j + 1] : far;
+          bx[l] = real ? pf[2 * k] : far;
+          SBY[q][l] = real ? pf[2 * k + 1] : far;
         }
-      }
-      for (int64_t j = 0; j < P; ++j) {
-        const int64_t k = (j + 1 == P) ? 0 : j + 1;
-        AX[j] = pf[2 * j];
-        AY[j] = pf[2 * j + 1];
-        EX[j] = pf[2 * k] - AX[j];
-        EY[j] = pf[2 * k + 1] - AY[j];
-        BY[j] = pf[2 * k + 1];
-        const T ee = EX[j] * EX[j] + EY[j] * EY[j];
-        IEE[j] = T(1) / (ee > T(1e-20) ? ee : T(1e-20));
-        const int64_t q = j / L, l = j % L;
-        SAX[q][l] = AX[j];
-        SAY[q][l] = AY[j];
-        SBY[q][l] = BY[j];
-        SEX[q][l] = EX[j];
-        SEY[q][l] = EY[j];
-        SIEE[q][l] = IEE[j];
+        SEX[q] = bx - SAX[q];
+        SEY[q] = SBY[q] - SAY[q];
+        const VT ee = SEX[q] * SEX[q] + SEY[q] * SEY[q];
+        SIEE[q] = T(1) / (ee > T(1e-20) ? ee : T(1e-20));
+        // The group's bounding box (of its segments' end points).
+        const VT lx = bx < SAX[q] ? bx : SAX[q], hx = bx < SAX[q] ? SAX[q] : bx;
+        const VT ly = SBY[q] < SAY[q] ? SBY[q] : SAY[q], hy = SBY[q] < SAY[q] ? SAY[q] : SBY[q];
         const int64_t gq = q / L, gl = q % L;
-        GLX[gq][gl] = std::min(GLX[gq][gl], std::min(AX[j], pf[2 * k]));
-        GHX[gq][gl] = std::max(GHX[gq][gl], std::max(AX[j], pf[2 * k]));
-        GLY[gq][gl] = std::min(GLY[gq][gl], std::min(AY[j], BY[j]));
-        GHY[gq][gl] = std::max(GHY[gq][gl], std::max(AY[j], BY[j]));
+        GLX[gq][gl] = hmin(lx)[0];
+        GLY[gq][gl] = hmin(ly)[0];
+        GHX[gq][gl] = -hmin(-hx)[0];
+        GHY[gq][gl] = -hmin(-hy)[0];
+      }
+      for (int64_t q = G; q < GV * L; ++q) {  // padding groups: never within any bound
+        GLX[q / L][q % L] = GLY[q / L][q % L] = far;
+        GHX[q / L][q % L] = GHY[q / L][q % L] = -far;
       }
       const T g = gate[fid[f]], e = ex[fid[f]];
-      const T* ax = AX.data(); const T* ay = AY.data();
-      const T* sx = EX.data(); const T* sy = EY.data(); const T* iee = IEE.data();
+      // Segment j's numbers as scalars: lane j % L of vector j / L (the vectors are contiguous).
+      const T* ax = reinterpret_cast<const T*>(SAX.data());
+      const T* ay = reinterpret_cast<const T*>(SAY.data());
+      const T* sx = reinterpret_cast<const T*>(SEX.data());
+      const T* sy = reinterpret_cast<const T*>(SEY.data());
+      const T* iee = reinterpret_cast<const T*>(SIEE.data());
       const int64_t wf = ww[f];
       cross.resize(wf);
       rd2.resize(wf);
