@@ -112,6 +112,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
     std::vector<T> rd2;          // per pixel of a row: squared distance to the nearest segment
     std::vector<int32_t> rbi;    // and its index (-1: none within the cap)
     std::vector<int64_t> above;  // the previous row's rbi
+    std::vector<T> ralpha, rdistv;  // row scratch when alpha and the distance are not kept
     std::vector<int64_t> xs;
     xs.reserve(P);
     VT lane;
@@ -159,6 +160,8 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
       rd2.resize(wf);
       rbi.resize(wf);
       above.resize(wf);
+      ralpha.resize(wf);
+      rdistv.resize(wf);
       int64_t o = off[f];
       int64_t prev = -1;  // nearest segment of the previous pixel (-1: none)
       for (int64_t r = 0; r < hh[f]; ++r) {
@@ -233,8 +236,9 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
         // distance is the nearest segment's, sqrt(d^2 + 1e-18) as in the differentiable torch path.
         const int64_t o0 = o - wf;
         T* ro = out + o0;
-        T* ra = alpha_out + o0;
-        T* rdist = dist_out + o0;
+        // Without a backward pass to come (alpha_out null) alpha and the distance go to row scratch.
+        T* ra = alpha_out ? alpha_out + o0 : ralpha.data();
+        T* rdist = alpha_out ? dist_out + o0 : rdistv.data();
 #pragma omp simd
         for (int64_t c = 0; c < wf; ++c) {
           T dist = std::sqrt(rd2[c] + T(1e-18));
@@ -247,7 +251,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
           ra[c] = alpha;
           rdist[c] = dist;
         }
-        for (int64_t c = 0; c < wf; ++c) {
+        for (int64_t c = 0; nearest && c < wf; ++c) {
           const int32_t j = rbi[c] >= 0 ? rbi[c] : 0;  // (no segment within the cap: no gradient, any index)
           nearest[o0 + c] = (cross[c] & 1) ? j + 1 : -(j + 1);
         }

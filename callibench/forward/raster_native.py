@@ -82,21 +82,23 @@ class _WindowInk(torch.autograd.Function):
     """(poly, gate, ex) -> (B, H, W) ink, with the window layout passed as constant tensors."""
 
     @staticmethod
-    def forward(ctx, poly, gate, ex, fid, r0, c0, hh, ww, off, S, dims, consts):  # type: ignore[override]
+    def forward(ctx, poly, gate, ex, fid, r0, c0, hh, ww, off, S, dims, consts, keep):  # type: ignore[override]
         lib = _get()
         Tn, B, H, W = dims
         inv_eps, max_cover, cap = consts
         n, P = len(fid), poly.shape[1]
         logs = torch.empty(S, dtype=poly.dtype)
-        nearest = torch.empty(S, dtype=torch.int32)
-        alpha = torch.empty(S, dtype=poly.dtype)
-        dist = torch.empty(S, dtype=poly.dtype)
+        # What the backward pass needs, kept only where one can follow (else the kernel skips the stores).
+        Sk = S if keep else 0
+        nearest = torch.empty(Sk, dtype=torch.int32)
+        alpha = torch.empty(Sk, dtype=poly.dtype)
+        dist = torch.empty(Sk, dtype=poly.dtype)
         total = torch.zeros(B, H, W, dtype=poly.dtype)
         ink = torch.empty(B, H, W, dtype=poly.dtype)
         getattr(lib, f"cb_raster_forward_{_suffix(poly.dtype)}")(
             _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
-            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total),
-            _ptr(ink), torch.get_num_threads())
+            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest) if keep else None,
+            _ptr(alpha) if keep else None, _ptr(dist) if keep else None, _ptr(total), _ptr(ink), torch.get_num_threads())
         ctx.save_for_backward(poly, gate, ex, fid, r0, c0, hh, ww, off, nearest, alpha, dist, total)
         ctx.dims, ctx.consts = dims, consts
         return ink
@@ -118,7 +120,7 @@ class _WindowInk(torch.autograd.Function):
             _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
             inv_eps, max_cover, cap, Tn, B, H, W, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total), _ptr(grad_ink),
             _ptr(gtotal), _ptr(gp), _ptr(gg), _ptr(ge), int(need_ex), torch.get_num_threads())
-        return (gp, gg, ge if need_ex else None) + (None,) * 9
+        return (gp, gg, ge if need_ex else None) + (None,) * 10
 
 
 def render_windows(
@@ -160,8 +162,9 @@ def render_windows(
         if len(fid) > 1:
             torch.cumsum(sizes[:-1], 0, out=off[1:])
         S = int(sizes.sum())
+    keep = torch.is_grad_enabled() and (poly.requires_grad or gate.requires_grad or ex.requires_grad)
     return _WindowInk.apply(poly, gate, ex, fid, r0, c0, hh, ww, off, S, (int(T), int(B), int(H), int(W)),
-                            (float(inv_eps), float(max_cover), float(cap)))
+                            (float(inv_eps), float(max_cover), float(cap)), keep)
 
 
 class _ImageLoss(torch.autograd.Function):
