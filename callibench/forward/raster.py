@@ -32,12 +32,17 @@ Frames whose gate is below ``gate_min`` (default 1e-4) are skipped: their contri
 the log-transmittance is at most -log(1 - gate_min) ~ 1e-4 per pixel.
 
 Backends. On CPU the default (``RasterSettings.backend="auto"``) is the native window kernel
-(:mod:`callibench.forward.raster_native`): each frame on exactly its own window (no chunk
-padding), the search, sigmoid and log fused per pixel in C, the backward through the nearest
-segment only and over those window pixels only; about 10x faster than the torch chunks on
-surrogate footprints. The chunked torch implementation below is ``backend="torch"`` (any
-device, and the reference the kernel is tested against: same function up to the chunk padding
-pixels, which carry less than sigmoid(-margin); the same gradient in float64).
+(:mod:`callibench.forward.raster_native`): the windows, each frame on exactly its own window (no
+chunk padding), the segment search (vectorised, exactly pruned), sigmoid and log fused per pixel in
+C, the canvas sums and 1 - exp in C, the backward through the nearest segment only and over those
+window pixels only; :func:`render_states` on that path decodes (mu, sigma, F) straight to pixel
+coordinates with one matmul. On the surrogate states of ``benchmarks/forward.py``'s batch (32 x 384
+frames) its forward + backward took 24x less CPU time than the torch chunks' at 256 px and 19x less
+at 128 px (session 6, one run, torch 1 thread).
+The chunked torch implementation below is ``backend="torch"`` (any device, and the reference the
+kernel is tested against: same function up to the chunk padding pixels, which carry less than
+sigmoid(-margin); the same gradient in float64). :func:`image_loss` likewise has a native
+default and its autograd expression (``backend="torch"``).
 Training resolution: render on :func:`training_canvas` (128 or 256 px of the same cell) and
 compare with the target reduced by :func:`downsample_coverage`.
 """
