@@ -222,3 +222,28 @@ def test_native_image_loss_gradcheck():
     pred = pred[:, :6, :5].clamp(0.05, 0.95).clone().requires_grad_()  # off the clamp's kinks
     tgt, w = tgt[:, :6, :5], w[:, :6, :5]
     assert torch.autograd.gradcheck(lambda p: torch.stack(list(image_loss(p, tgt, w).values())), (pred,))
+
+
+def test_states_path_gradcheck_with_exposure_and_stride():
+    # render_states on the native path decodes the contours in the kernel: its gradient to (c, mu, sigma,
+    # F, exposure) checks out against finite differences, with a contour stride and a non-finite frame.
+    cv = Canvas(12.0, 20)
+    c, mu, sigma, F = _states(B=1, T=4, seed=9, dtype=torch.float64)
+    mu = (mu - mu.mean(dim=1, keepdim=True)) * 0.1 + 6.0  # inside the small cell
+    c = torch.tensor([[0.9, 0.7, 0.6, 0.8]], dtype=torch.float64)
+    F = F.clone()
+    F[0, 3, 5] = float("nan")  # this frame is skipped
+    ex = torch.tensor([[1.0, 0.5, 1.5, 1.0]], dtype=torch.float64)
+    for stride in (1, 2):
+        st = RasterSettings(eps_mm=0.5, backend="native", contour_stride=stride)
+        ref = render_states(c, mu, sigma, F, cv, RasterSettings(eps_mm=0.5, backend="torch", chunk_elems=1,
+                                                                contour_stride=stride), exposure=ex)
+        got = render_states(c, mu, sigma, F, cv, st, exposure=ex)
+        assert float(ref.max()) > 0.5 and float((ref - got).abs().max()) <= 1e-12
+        args = [x.clone().requires_grad_() for x in (c, mu, sigma, F[..., :3], ex)]
+        rest = F[..., 3:]
+
+        def fn(c_, mu_, s_, f3, e_):
+            return render_states(c_, mu_, s_, torch.cat([f3, rest], -1), cv, st, exposure=e_)
+
+        assert torch.autograd.gradcheck(fn, args, atol=1e-6)

@@ -294,6 +294,26 @@ def render_contours(
     return _render_px(torch.stack([u, v], dim=-1), gate, canvas, settings, exposure)
 
 
+def _frame_args(
+    B: int, T: int, gate: torch.Tensor, exposure: torch.Tensor | None, canvas: Canvas, settings: RasterSettings,
+    dt: torch.dtype, dev: torch.device,
+) -> tuple[torch.Tensor | None, float]:
+    """Checked (B T,) exposures (or None) and eps in px."""
+    if gate.shape != (B, T):
+        raise ValueError(f"gate must have shape (B, T) = ({B}, {T}), got {tuple(gate.shape)}")
+    ex = None
+    if exposure is not None:
+        if exposure.shape != (B, T):
+            raise ValueError(f"exposure must have shape (B, T) = ({B}, {T}), got {tuple(exposure.shape)}")
+        if not bool(torch.all(exposure >= 0)):
+            raise ValueError("exposure must be >= 0 (frames of the reference rate)")
+        ex = exposure.reshape(B * T).to(dtype=dt, device=dev)
+    eps_mm = settings.eps_mm if settings.eps_mm is not None else 0.25 * canvas.mm_per_px
+    if not eps_mm > 0:
+        raise ValueError(f"eps_mm must be > 0 mm, got {eps_mm}")
+    return ex, eps_mm * canvas.px / canvas.size_mm
+
+
 def _check_stride(settings: RasterSettings, P: int) -> None:
     if settings.contour_stride < 1 or P % settings.contour_stride:
         raise ValueError(f"contour_stride must be >= 1 and divide the {P} contour points, got {settings.contour_stride}")
@@ -304,24 +324,12 @@ def _render_px(
 ) -> torch.Tensor:
     """:func:`render_contours` from (B, T, P, 2) polygons in continuous pixel coordinates (u, v)."""
     B, T, P, _ = poly_px.shape
-    if gate.shape != (B, T):
-        raise ValueError(f"gate must have shape (B, T) = ({B}, {T}), got {tuple(gate.shape)}")
-    if exposure is not None:
-        if exposure.shape != (B, T):
-            raise ValueError(f"exposure must have shape (B, T) = ({B}, {T}), got {tuple(exposure.shape)}")
-        if not bool(torch.all(exposure >= 0)):
-            raise ValueError("exposure must be >= 0 (frames of the reference rate)")
-        ex = exposure.reshape(B * T).to(dtype=poly_px.dtype, device=poly_px.device)
-    H = W = int(canvas.px)
     dt, dev = poly_px.dtype, poly_px.device
-    s = canvas.px / canvas.size_mm
-    eps_mm = settings.eps_mm if settings.eps_mm is not None else 0.25 * canvas.mm_per_px
-    if not eps_mm > 0:
-        raise ValueError(f"eps_mm must be > 0 mm, got {eps_mm}")
-    eps_px = eps_mm * s
+    ex, eps_px = _frame_args(B, T, gate, exposure, canvas, settings, dt, dev)
+    H = W = int(canvas.px)
     poly = poly_px.reshape(B * T, P, 2)
     g = gate.reshape(B * T)
-    ink = _render_native(poly, g, ex if exposure is not None else None, B, T, H, W, eps_px, settings)
+    ink = _render_native(poly, g, ex, B, T, H, W, eps_px, settings)
     if ink is not None:
         return ink
 
@@ -405,12 +413,24 @@ def render_states(
     """
     gate = contact_gate(c, settings.tau_c)
     dt = torch.promote_types(torch.promote_types(mu.dtype, sigma.dtype), F.dtype)
-    if _native_usable(settings, dt, F.device) and mu.ndim == 3:
-        # The native kernel's route: one matmul from (mu, sigma, F) straight to pixel coordinates
-        # (the same contour as decode_contour_torch, fewer tensors and autograd nodes).
+    if _native_usable(settings, dt, F.device) and mu.ndim == 3 and mu.shape[-1] == 2 and F.shape[-1] == F_DIM \
+            and sigma.shape == mu.shape[:2] and F.shape[:2] == mu.shape[:2]:
+        # The native kernel's route: the contours (those of decode_contour_torch) decoded in the kernel,
+        # straight to pixel coordinates, with no polygon tensor or decode nodes in the autograd graph.
         _check_stride(settings, N_POINTS)
-        poly = _contours_px(mu.to(dt), sigma.to(dt), F.to(dt), canvas)[..., :: settings.contour_stride, :]
-        return _render_px(poly, gate, canvas, settings, exposure)
+        B, T = mu.shape[:2]
+        ex, eps_px = _frame_args(B, T, gate, exposure, canvas, settings, dt, F.device)
+        if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
+            raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
+        from . import raster_native
+
+        M = _decode_px_matrix(dt, F.device).unflatten(1, (N_POINTS, 2))[:, :: settings.contour_stride].flatten(1)
+        return raster_native.render_states_windows(
+            mu.reshape(B * T, 2), sigma.reshape(B * T), F.reshape(B * T, F_DIM), gate.reshape(B * T), ex, M, B, T,
+            int(canvas.px), int(canvas.px), px_per_mm=canvas.px / canvas.size_mm, size_mm=canvas.size_mm,
+            margin_px=settings.margin * eps_px, gate_min=settings.gate_min, full_canvas=settings.full_canvas,
+            inv_eps=1.0 / eps_px, max_cover=_MAX_COVER,
+            cap=float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px)
     contours = decode_contour_torch(mu, sigma, F)
     return render_contours(contours, gate, canvas, settings, exposure)
 
@@ -423,17 +443,6 @@ def _decode_px_matrix(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     x = torch.cat([cos, -sin])  # rows: Re c (32), Im c (32); x = Re c cos - Im c sin
     y = torch.cat([sin, cos])  # y = Re c sin + Im c cos
     return torch.stack([x, -y], dim=-1).reshape(F_DIM, 2 * N_POINTS).to(dtype=dtype, device=device)
-
-
-def _contours_px(mu: torch.Tensor, sigma: torch.Tensor, F: torch.Tensor, canvas: Canvas) -> torch.Tensor:
-    """Contours of :func:`decode_contour_torch` in continuous pixel coordinates (u, v) of ``canvas``:
-    (..., 128, 2), u = x s, v = (size - y) s with s px per mm."""
-    if F.shape[-1] != F_DIM:
-        raise ValueError(f"F must have a last axis of length {F_DIM}, got shape {tuple(F.shape)}")
-    s = canvas.px / canvas.size_mm
-    z = (F @ _decode_px_matrix(F.dtype, F.device)).unflatten(-1, (N_POINTS, 2))
-    centre = torch.stack([mu[..., 0] * s, (canvas.size_mm - mu[..., 1]) * s], dim=-1)
-    return centre[..., None, :] + (sigma * s)[..., None, None] * z
 
 
 def boundary_weights(target: np.ndarray, d0_px: float = 3.0, threshold: float = 0.5) -> np.ndarray:

@@ -16,6 +16,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 #if defined(__AVX__)
 #include <immintrin.h>
@@ -265,38 +266,150 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
 // box widened by `margin` px (or the whole canvas), clamped to the canvas; a frame not kept, or whose
 // window is empty, gets hh = ww = 0.
 template <typename T>
+void window_of(const T* pf, int64_t P, T margin, int full, int64_t H, int64_t W, int64_t* r0, int64_t* c0,
+               int64_t* hh, int64_t* ww) {
+  T lx = T(INFINITY), ly = T(INFINITY), hx = -T(INFINITY), hy = -T(INFINITY);
+  bool finite = true;
+  for (int64_t j = 0; j < P; ++j) {
+    const T x = pf[2 * j], y = pf[2 * j + 1];
+    finite = finite && std::isfinite(x) && std::isfinite(y);
+    lx = std::min(lx, x);
+    hx = std::max(hx, x);
+    ly = std::min(ly, y);
+    hy = std::max(hy, y);
+  }
+  *r0 = *c0 = *hh = *ww = 0;
+  if (!finite) return;
+  int64_t a0 = 0, a1 = W, b0 = 0, b1 = H;
+  if (!full) {
+    // Pixel i is inside [lo, hi] when its centre i + 0.5 is: i from ceil(lo - 0.5) to floor(hi - 0.5).
+    auto clampi = [](T v, int64_t hi) { return int64_t(v < T(0) ? T(0) : (v > T(hi) ? T(hi) : v)); };
+    a0 = clampi(std::ceil((lx - margin) - T(0.5)), W);
+    a1 = clampi(std::floor((hx + margin) - T(0.5)) + T(1), W);
+    b0 = clampi(std::ceil((ly - margin) - T(0.5)), H);
+    b1 = clampi(std::floor((hy + margin) - T(0.5)) + T(1), H);
+  }
+  if (a1 > a0 && b1 > b0) {
+    *r0 = b0;
+    *c0 = a0;
+    *hh = b1 - b0;
+    *ww = a1 - a0;
+  }
+}
+
+template <typename T>
 void layout(const T* poly, const T* gate, int64_t n, int64_t P, double margin_d, double gate_min_d, int full,
             int64_t H, int64_t W, int64_t* r0, int64_t* c0, int64_t* hh, int64_t* ww, int nthreads) {
   const T margin = T(margin_d), gate_min = T(gate_min_d);
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t f = 0; f < n; ++f) {
-    const T* pf = poly + f * P * 2;
-    T lx = T(INFINITY), ly = T(INFINITY), hx = -T(INFINITY), hy = -T(INFINITY);
-    bool finite = true;
-    for (int64_t j = 0; j < P; ++j) {
-      const T x = pf[2 * j], y = pf[2 * j + 1];
-      finite = finite && std::isfinite(x) && std::isfinite(y);
-      lx = std::min(lx, x);
-      hx = std::max(hx, x);
-      ly = std::min(ly, y);
-      hy = std::max(hy, y);
-    }
     r0[f] = c0[f] = hh[f] = ww[f] = 0;
-    if (!finite || !(gate[f] >= gate_min)) continue;
-    int64_t a0 = 0, a1 = W, b0 = 0, b1 = H;
-    if (!full) {
-      // Pixel i is inside [lo, hi] when its centre i + 0.5 is: i from ceil(lo - 0.5) to floor(hi - 0.5).
-      auto clampi = [](T v, int64_t hi) { return int64_t(v < T(0) ? T(0) : (v > T(hi) ? T(hi) : v)); };
-      a0 = clampi(std::ceil((lx - margin) - T(0.5)), W);
-      a1 = clampi(std::floor((hx + margin) - T(0.5)) + T(1), W);
-      b0 = clampi(std::ceil((ly - margin) - T(0.5)), H);
-      b1 = clampi(std::floor((hy + margin) - T(0.5)) + T(1), H);
+    if (gate[f] >= gate_min) window_of(poly + f * P * 2, P, margin, full, H, W, r0 + f, c0 + f, hh + f, ww + f);
+  }
+}
+
+// Contact states to pixel-coordinate polygons, for the frames with gate >= gate_min (the others' rows of
+// `poly` are left as they are), then their windows as `layout`:
+//     poly[f, i, :] = (mu_x s, (size - mu_y) s) + sigma s (F[f] @ M)[2i : 2i + 2],
+// M (K, 2P) the unit contour's basis with the v column negated (raster._decode_px_matrix).
+template <typename T>
+void decode_layout(const T* mu, const T* sigma, const T* F, const T* M, const T* gate, int64_t n, int64_t P,
+                   int64_t K, double s_d, double size_d, double margin_d, double gate_min_d, int full, int64_t H,
+                   int64_t W, T* poly, int64_t* r0, int64_t* c0, int64_t* hh, int64_t* ww, int nthreads) {
+  typedef V<T> VT;
+  const T margin = T(margin_d), gate_min = T(gate_min_d), s = T(s_d), size = T(size_d);
+  const int64_t P2 = 2 * P;
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t f = 0; f < n; ++f) {
+    r0[f] = c0[f] = hh[f] = ww[f] = 0;
+    if (!(gate[f] >= gate_min)) continue;
+    T* pf = poly + f * P2;
+    const T* Ff = F + f * K;
+    // F @ M: 4 L outputs at a time, kept in vector registers over the K terms.
+    int64_t j0 = 0;
+    for (; j0 + 4 * L <= P2; j0 += 4 * L) {
+      VT a0 = VT{}, a1 = VT{}, a2 = VT{}, a3 = VT{};
+      for (int64_t k = 0; k < K; ++k) {
+        const T fk = Ff[k];
+        const T* Mk = M + k * P2 + j0;
+        VT m0, m1, m2, m3;
+        std::memcpy(&m0, Mk, sizeof(VT));
+        std::memcpy(&m1, Mk + L, sizeof(VT));
+        std::memcpy(&m2, Mk + 2 * L, sizeof(VT));
+        std::memcpy(&m3, Mk + 3 * L, sizeof(VT));
+        a0 += fk * m0;
+        a1 += fk * m1;
+        a2 += fk * m2;
+        a3 += fk * m3;
+      }
+      std::memcpy(pf + j0, &a0, sizeof(VT));
+      std::memcpy(pf + j0 + L, &a1, sizeof(VT));
+      std::memcpy(pf + j0 + 2 * L, &a2, sizeof(VT));
+      std::memcpy(pf + j0 + 3 * L, &a3, sizeof(VT));
     }
-    if (a1 > a0 && b1 > b0) {
-      r0[f] = b0;
-      c0[f] = a0;
-      hh[f] = b1 - b0;
-      ww[f] = a1 - a0;
+    for (int64_t j = j0; j < P2; ++j) {  // (a remainder only for strides that leave P2 % 32 != 0)
+      T acc = 0;
+      for (int64_t k = 0; k < K; ++k) acc += Ff[k] * M[k * P2 + j];
+      pf[j] = acc;
+    }
+    const T cx = mu[2 * f] * s, cy = (size - mu[2 * f + 1]) * s, ss = sigma[f] * s;
+#pragma omp simd
+    for (int64_t i = 0; i < P; ++i) {
+      pf[2 * i] = cx + ss * pf[2 * i];
+      pf[2 * i + 1] = cy + ss * pf[2 * i + 1];
+    }
+    window_of(pf, P, margin, full, H, W, r0 + f, c0 + f, hh + f, ww + f);
+  }
+}
+
+// The adjoint of decode_layout's polygons for the kept frames fid (Mt = M^T, (2P, K) row-major): with
+// h = M @ d loss / d poly[f] (K,),
+// d loss / d F[f] = sigma s h, d loss / d sigma[f] = s F[f] . h, d loss / d mu[f] = s (sum_i g_u, -sum_i g_v).
+template <typename T>
+void decode_backward(const T* sigma, const T* F, const T* Mt, const int64_t* fid, int64_t n, int64_t P, int64_t K,
+                     double s_d, const T* grad_poly, T* grad_mu, T* grad_sigma, T* grad_F, int nthreads) {
+  typedef V<T> VT;
+  const T s = T(s_d);
+  const int64_t P2 = 2 * P;
+#pragma omp parallel num_threads(nthreads)
+  {
+    std::vector<T> h(K);
+#pragma omp for schedule(static)
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t f = fid[i];
+      const T* g = grad_poly + f * P2;
+      // h = M @ g with M^T (P2, K) row-major: K / L vector accumulators over the P2 terms.
+      if (K == 8 * L) {
+        VT a[8] = {};
+        for (int64_t j = 0; j < P2; ++j) {
+          const T gj = g[j];
+          const T* mj = Mt + j * K;
+          for (int q = 0; q < 8; ++q) {
+            VT m;
+            std::memcpy(&m, mj + q * L, sizeof(VT));
+            a[q] += gj * m;
+          }
+        }
+        std::memcpy(h.data(), a, sizeof(a));
+      } else {
+        for (int64_t k = 0; k < K; ++k) h[k] = 0;
+        for (int64_t j = 0; j < P2; ++j)
+          for (int64_t k = 0; k < K; ++k) h[k] += g[j] * Mt[j * K + k];
+      }
+      const T* Ff = F + f * K;
+      T gs = 0;
+      for (int64_t k = 0; k < K; ++k) {
+        grad_F[f * K + k] = sigma[f] * s * h[k];
+        gs += Ff[k] * h[k];
+      }
+      grad_sigma[f] = s * gs;
+      T gu = 0, gv = 0;
+      for (int64_t j = 0; j < P; ++j) {
+        gu += g[2 * j];
+        gv += g[2 * j + 1];
+      }
+      grad_mu[2 * f] = s * gu;
+      grad_mu[2 * f + 1] = -s * gv;
     }
   }
 }
@@ -340,6 +453,7 @@ void backward(const T* poly, const T* gate, const T* ex, const int64_t* fid, con
     const int64_t src = fid[f];
     const T* pf = poly + src * P * 2;
     T* gp = grad_poly + src * P * 2;
+    for (int64_t j = 0; j < 2 * P; ++j) gp[j] = T(0);  // (the caller need not zero the kept frames' rows)
     const T g = gate[src], e = ex[src];
     const T* gt = gtotal + (src / Tn) * H * W;  // this frame's batch item's d loss / d total
     T gg = 0, ge = 0;
@@ -491,6 +605,21 @@ extern "C" {
   }
 CB_ENTRIES(float, f32)
 CB_ENTRIES(double, f64)
+#define CB_DECODE(T, S)                                                                                               \
+  void cb_raster_decode_layout_##S(const T* mu, const T* sigma, const T* F, const T* M, const T* gate, int64_t n,    \
+                                   int64_t P, int64_t K, double s, double size, double margin, double gate_min,      \
+                                   int full, int64_t H, int64_t W, T* poly, int64_t* r0, int64_t* c0, int64_t* hh,   \
+                                   int64_t* ww, int nthreads) {                                                     \
+    decode_layout<T>(mu, sigma, F, M, gate, n, P, K, s, size, margin, gate_min, full, H, W, poly, r0, c0, hh, ww,    \
+                     nthreads);                                                                                     \
+  }                                                                                                                 \
+  void cb_raster_decode_backward_##S(const T* sigma, const T* F, const T* Mt, const int64_t* fid, int64_t n,         \
+                                     int64_t P, int64_t K, double s, const T* grad_poly, T* grad_mu,                \
+                                     T* grad_sigma, T* grad_F, int nthreads) {                                      \
+    decode_backward<T>(sigma, F, Mt, fid, n, P, K, s, grad_poly, grad_mu, grad_sigma, grad_F, nthreads);            \
+  }
+CB_DECODE(float, f32)
+CB_DECODE(double, f64)
 #define CB_LOSS(T, S)                                                                                                 \
   void cb_image_loss_sums_##S(const T* pred, const T* tgt, const T* w, int64_t B, int64_t N, double eps,             \
                               double* sums, int nthreads) {                                                         \

@@ -33,7 +33,7 @@ import torch
 
 from . import native
 
-__all__ = ["available", "unavailable_reason", "render_windows", "image_loss_terms", "library_path"]
+__all__ = ["available", "unavailable_reason", "render_windows", "render_states_windows", "image_loss_terms", "library_path"]
 
 _configured = False
 
@@ -48,6 +48,9 @@ def _get() -> ctypes.CDLL | None:
             frame = [p, p, p, p, p, p, p, p, p, i64, i64, dbl, dbl, dbl, i64, i64, i64, i64]
             getattr(lib, f"cb_raster_forward_{s}").argtypes = frame + [p, p, p, p, p, p, i32]
             getattr(lib, f"cb_raster_backward_{s}").argtypes = frame + [p, p, p, p, p, p, p, p, p, i32, i32]
+            getattr(lib, f"cb_raster_decode_layout_{s}").argtypes = [p, p, p, p, p, i64, i64, i64, dbl, dbl, dbl, dbl, i32,
+                                                                     i64, i64, p, p, p, p, p, i32]
+            getattr(lib, f"cb_raster_decode_backward_{s}").argtypes = [p, p, p, p, i64, i64, i64, dbl, p, p, p, p, i32]
             getattr(lib, f"cb_image_loss_sums_{s}").argtypes = [p, p, p, i64, i64, dbl, p, i32]
             getattr(lib, f"cb_image_loss_grad_{s}").argtypes = [p, p, p, i64, i64, dbl, dbl, p, p, p, dbl, p, i32]
         _configured = True
@@ -78,49 +81,138 @@ def _suffix(dt: torch.dtype) -> str:
     return "f32" if dt == torch.float32 else "f64"
 
 
+def _compact(r0: torch.Tensor, c0: torch.Tensor, hh: torch.Tensor, ww: torch.Tensor) -> tuple:
+    """The kept frames (non-empty windows) of a layout: (fid, r0, c0, hh, ww, off, S)."""
+    sizes = hh * ww
+    fid = torch.nonzero(sizes).flatten()
+    r0, c0, hh, ww, sizes = r0[fid], c0[fid], hh[fid], ww[fid], sizes[fid]
+    off = torch.zeros(len(fid), dtype=torch.int64)
+    if len(fid) > 1:
+        torch.cumsum(sizes[:-1], 0, out=off[1:])
+    return fid, r0, c0, hh, ww, off, int(sizes.sum())
+
+
+def _ink_forward(poly, gate, ex, lay, dims, consts, keep):
+    """The forward kernel: (ink, what its backward needs)."""
+    fid, r0, c0, hh, ww, off, S = lay
+    Tn, B, H, W = dims
+    inv_eps, max_cover, cap = consts
+    n, P = len(fid), poly.shape[1]
+    logs = torch.empty(S, dtype=poly.dtype)
+    # What the backward pass needs, kept only where one can follow (else the kernel skips the stores).
+    Sk = S if keep else 0
+    nearest = torch.empty(Sk, dtype=torch.int32)
+    alpha = torch.empty(Sk, dtype=poly.dtype)
+    dist = torch.empty(Sk, dtype=poly.dtype)
+    total = torch.zeros(B, H, W, dtype=poly.dtype)
+    ink = torch.empty(B, H, W, dtype=poly.dtype)
+    getattr(_get(), f"cb_raster_forward_{_suffix(poly.dtype)}")(
+        _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
+        inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest) if keep else None,
+        _ptr(alpha) if keep else None, _ptr(dist) if keep else None, _ptr(total), _ptr(ink), torch.get_num_threads())
+    return ink, (fid, r0, c0, hh, ww, off, nearest, alpha, dist, total)
+
+
+def _ink_backward(poly, gate, ex, saved, dims, consts, grad_ink, need_ex, gp):
+    """The backward kernel into ``gp`` (the kept frames' rows are overwritten): (gp, d gate, d ex)."""
+    fid, r0, c0, hh, ww, off, nearest, alpha, dist, total = saved
+    Tn, B, H, W = dims
+    inv_eps, max_cover, cap = consts
+    grad_ink = grad_ink.contiguous().to(poly.dtype)
+    gtotal = torch.empty_like(total)
+    gg = torch.zeros_like(gate)
+    ge = torch.zeros_like(ex)
+    getattr(_get(), f"cb_raster_backward_{_suffix(poly.dtype)}")(
+        _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), len(fid),
+        poly.shape[1], inv_eps, max_cover, cap, Tn, B, H, W, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total),
+        _ptr(grad_ink), _ptr(gtotal), _ptr(gp), _ptr(gg), _ptr(ge), int(need_ex), torch.get_num_threads())
+    return gp, gg, ge
+
+
 class _WindowInk(torch.autograd.Function):
-    """(poly, gate, ex) -> (B, H, W) ink, with the window layout passed as constant tensors."""
+    """(poly, gate, ex) -> (B, H, W) ink, with the window layout passed as constants."""
 
     @staticmethod
-    def forward(ctx, poly, gate, ex, fid, r0, c0, hh, ww, off, S, dims, consts, keep):  # type: ignore[override]
-        lib = _get()
-        Tn, B, H, W = dims
-        inv_eps, max_cover, cap = consts
-        n, P = len(fid), poly.shape[1]
-        logs = torch.empty(S, dtype=poly.dtype)
-        # What the backward pass needs, kept only where one can follow (else the kernel skips the stores).
-        Sk = S if keep else 0
-        nearest = torch.empty(Sk, dtype=torch.int32)
-        alpha = torch.empty(Sk, dtype=poly.dtype)
-        dist = torch.empty(Sk, dtype=poly.dtype)
-        total = torch.zeros(B, H, W, dtype=poly.dtype)
-        ink = torch.empty(B, H, W, dtype=poly.dtype)
-        getattr(lib, f"cb_raster_forward_{_suffix(poly.dtype)}")(
-            _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
-            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest) if keep else None,
-            _ptr(alpha) if keep else None, _ptr(dist) if keep else None, _ptr(total), _ptr(ink), torch.get_num_threads())
-        ctx.save_for_backward(poly, gate, ex, fid, r0, c0, hh, ww, off, nearest, alpha, dist, total)
+    def forward(ctx, poly, gate, ex, lay, dims, consts, keep):  # type: ignore[override]
+        ink, saved = _ink_forward(poly, gate, ex, lay, dims, consts, keep)
+        ctx.save_for_backward(poly, gate, ex, *saved)
         ctx.dims, ctx.consts = dims, consts
         return ink
 
     @staticmethod
     def backward(ctx, grad_ink):  # type: ignore[override]
-        poly, gate, ex, fid, r0, c0, hh, ww, off, nearest, alpha, dist, total = ctx.saved_tensors
-        Tn, B, H, W = ctx.dims
-        inv_eps, max_cover, cap = ctx.consts
-        lib = _get()
-        grad_ink = grad_ink.contiguous().to(poly.dtype)
-        n, P = len(fid), poly.shape[1]
-        gtotal = torch.empty_like(total)
-        gp = torch.zeros_like(poly)
-        gg = torch.zeros_like(gate)
-        ge = torch.zeros_like(ex)
+        poly, gate, ex, *saved = ctx.saved_tensors
         need_ex = bool(ctx.needs_input_grad[2])
-        getattr(lib, f"cb_raster_backward_{_suffix(poly.dtype)}")(
-            _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
-            inv_eps, max_cover, cap, Tn, B, H, W, _ptr(nearest), _ptr(alpha), _ptr(dist), _ptr(total), _ptr(grad_ink),
-            _ptr(gtotal), _ptr(gp), _ptr(gg), _ptr(ge), int(need_ex), torch.get_num_threads())
-        return (gp, gg, ge if need_ex else None) + (None,) * 10
+        gp, gg, ge = _ink_backward(poly, gate, ex, saved, ctx.dims, ctx.consts, grad_ink, need_ex,
+                                   torch.zeros_like(poly))
+        return gp, gg, ge if need_ex else None, None, None, None, None
+
+
+class _StatesInk(torch.autograd.Function):
+    """(mu, sigma, F, gate, ex) -> (B, H, W) ink: the contours decoded in the kernel (no polygon tensor in
+    the graph), then as :class:`_WindowInk`."""
+
+    @staticmethod
+    def forward(ctx, mu, sigma, F, gate, ex, M, geo, dims, consts, keep):  # type: ignore[override]
+        s, size, margin, gate_min, full = geo
+        Tn, B, H, W = dims
+        n, K, P = F.shape[0], F.shape[1], M.shape[1] // 2
+        poly = torch.empty(n, P, 2, dtype=F.dtype)
+        r0, c0, hh, ww = (torch.empty(n, dtype=torch.int64) for _ in range(4))
+        getattr(_get(), f"cb_raster_decode_layout_{_suffix(F.dtype)}")(
+            _ptr(mu), _ptr(sigma), _ptr(F), _ptr(M), _ptr(gate), n, P, K, s, size, margin, gate_min, int(full), H, W,
+            _ptr(poly), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), torch.get_num_threads())
+        lay = _compact(r0, c0, hh, ww)
+        ink, saved = _ink_forward(poly, gate, ex, lay, dims, consts, keep)
+        ctx.save_for_backward(sigma, F, M, poly, gate, ex, *saved)
+        ctx.s, ctx.dims, ctx.consts = s, dims, consts
+        return ink
+
+    @staticmethod
+    def backward(ctx, grad_ink):  # type: ignore[override]
+        sigma, F, M, poly, gate, ex, *saved = ctx.saved_tensors
+        need_ex = bool(ctx.needs_input_grad[4])
+        # Rows of frames that were not kept stay unwritten: decode_backward reads the kept ones only.
+        gp, gg, ge = _ink_backward(poly, gate, ex, saved, ctx.dims, ctx.consts, grad_ink, need_ex,
+                                   torch.empty_like(poly))
+        fid = saved[0]
+        n, K, P = F.shape[0], F.shape[1], M.shape[1] // 2
+        gmu = torch.zeros(n, 2, dtype=F.dtype)
+        gsigma = torch.zeros(n, dtype=F.dtype)
+        gF = torch.zeros(n, K, dtype=F.dtype)
+        Mt = M.t().contiguous()
+        getattr(_get(), f"cb_raster_decode_backward_{_suffix(F.dtype)}")(
+            _ptr(sigma), _ptr(F), _ptr(Mt), _ptr(fid), len(fid), P, K, float(ctx.s), _ptr(gp), _ptr(gmu),
+            _ptr(gsigma), _ptr(gF), torch.get_num_threads())
+        return gmu, gsigma, gF, gg, ge if need_ex else None, None, None, None, None, None
+
+
+def render_states_windows(
+    mu: torch.Tensor, sigma: torch.Tensor, F: torch.Tensor, gate: torch.Tensor, exposure: torch.Tensor | None,
+    M: torch.Tensor, B: int, T: int, H: int, W: int, *, px_per_mm: float, size_mm: float, margin_px: float,
+    gate_min: float, full_canvas: bool, inv_eps: float, max_cover: float, cap: float = float("inf"),
+) -> torch.Tensor:
+    """:func:`render_windows` of the contours of contact states, decoded in the kernel.
+
+    Args:
+        mu: (B T, 2) centroids, mm. sigma: (B T,) RMS radii, mm. F: (B T, K) shape coefficients.
+        gate, exposure, B, T, H, W: as :func:`render_windows`.
+        M: (K, 2 P) the contour basis in pixel orientation (``raster._decode_px_matrix``): the polygon of
+            frame f is (mu_x s, (size - mu_y) s) + sigma s (F[f] @ M) viewed as (P, 2), s = ``px_per_mm``.
+        size_mm: the cell's side, mm. Other keywords: as :func:`render_windows`.
+
+    Returns:
+        (B, H, W) ink, differentiable w.r.t. ``mu``, ``sigma``, ``F``, ``gate`` and ``exposure``.
+    """
+    dt = F.dtype
+    mu, sigma, F = (x.to(dt).contiguous() for x in (mu, sigma, F))
+    M = M.to(dt).contiguous()
+    gate = gate.to(dt).contiguous()
+    ex = exposure.to(dt).contiguous() if exposure is not None else torch.ones(len(F), dtype=dt)
+    keep = torch.is_grad_enabled() and any(x.requires_grad for x in (mu, sigma, F, gate, ex))
+    geo = (float(px_per_mm), float(size_mm), float(margin_px), float(gate_min), bool(full_canvas))
+    return _StatesInk.apply(mu, sigma, F, gate, ex, M, geo, (int(T), int(B), int(H), int(W)),
+                            (float(inv_eps), float(max_cover), float(cap)), keep)
 
 
 def render_windows(
@@ -148,22 +240,15 @@ def render_windows(
     poly = poly.contiguous()
     gate = gate.to(dt).contiguous()  # one dtype for the kernel (e.g. float32 gates with float64 contours)
     ex = exposure.to(dt).contiguous() if exposure is not None else torch.ones(len(poly), dtype=dt)
-    lib = _get()
     with torch.no_grad():
         n_all, P = poly.shape[0], poly.shape[1]
         r0, c0, hh, ww = (torch.empty(n_all, dtype=torch.int64) for _ in range(4))
-        getattr(lib, f"cb_raster_layout_{_suffix(dt)}")(
+        getattr(_get(), f"cb_raster_layout_{_suffix(dt)}")(
             _ptr(poly), _ptr(gate), n_all, P, float(margin_px), float(gate_min), int(full_canvas), int(H), int(W),
             _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), torch.get_num_threads())
-        sizes = hh * ww
-        fid = torch.nonzero(sizes).flatten()
-        r0, c0, hh, ww, sizes = r0[fid], c0[fid], hh[fid], ww[fid], sizes[fid]
-        off = torch.zeros(len(fid), dtype=torch.int64)
-        if len(fid) > 1:
-            torch.cumsum(sizes[:-1], 0, out=off[1:])
-        S = int(sizes.sum())
+        lay = _compact(r0, c0, hh, ww)
     keep = torch.is_grad_enabled() and (poly.requires_grad or gate.requires_grad or ex.requires_grad)
-    return _WindowInk.apply(poly, gate, ex, fid, r0, c0, hh, ww, off, S, (int(T), int(B), int(H), int(W)),
+    return _WindowInk.apply(poly, gate, ex, lay, (int(T), int(B), int(H), int(W)),
                             (float(inv_eps), float(max_cover), float(cap)), keep)
 
 
