@@ -36,9 +36,8 @@ Backends. On CPU the default (``RasterSettings.backend="auto"``) is the native w
 chunk padding), the segment search (vectorised, exactly pruned), sigmoid and log fused per pixel in
 C, the canvas sums and 1 - exp in C, the backward through the nearest segment only and over those
 window pixels only; :func:`render_states` on that path decodes (mu, sigma, F) straight to pixel
-coordinates with one matmul. On the surrogate states of ``benchmarks/forward.py``'s batch (32 x 384
-frames) its forward + backward took 24x less CPU time than the torch chunks' at 256 px and 19x less
-at 128 px (session 6, one run, torch 1 thread).
+coordinates inside the kernel, and its backward maps the polygons' gradient back to them there
+(``benchmarks/forward.py`` times the step; ``docs/forward.md``, Speed, has the measured ratios).
 The chunked torch implementation below is ``backend="torch"`` (any device, and the reference the
 kernel is tested against: same function up to the chunk padding pixels, which carry less than
 sigmoid(-margin); the same gradient in float64). :func:`image_loss` likewise has a native
