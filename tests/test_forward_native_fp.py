@@ -34,7 +34,8 @@ FALLBACK = """
 from callibench.forward import native
 native._VARIANTS["raster"] = [["-lcallibench_no_such_library"], ["-fno-math-errno"]]
 lib = native.load("raster")
-print(lib is not None, native._variant.get("raster"), native.reason("raster"))
+marker = native.library_path("raster", 0).with_name(native.library_path("raster", 0).name + ".failed")
+print(lib is not None, native._variant.get("raster"), marker.is_file(), native.reason("raster"))
 """
 
 
@@ -46,5 +47,8 @@ def test_a_variant_that_does_not_build_falls_back_to_the_next(tmp_path):
     assert r.returncode == 0, r.stderr
     if r.stdout.split()[0] == "False" and "no C++ compiler" in r.stdout:
         pytest.skip("no C++ compiler here")
-    loaded, variant = r.stdout.split()[:2]
-    assert loaded == "True" and variant == "1", r.stdout
+    loaded, variant, marked = r.stdout.split()[:3]
+    assert loaded == "True" and variant == "1" and marked == "True", r.stdout
+    # A second process skips the failed variant without compiling it again (the marker), same result.
+    r2 = subprocess.run([sys.executable, "-c", FALLBACK], capture_output=True, text=True, timeout=600, env=env)
+    assert r2.returncode == 0 and r2.stdout.split()[:3] == ["True", "1", "True"], r2.stdout + r2.stderr

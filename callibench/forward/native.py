@@ -4,8 +4,10 @@ A kernel is compiled on first use with the system C++ compiler (``$CXX``, else `
 flags ``-O3 -march=native -fopenmp``) into ``$XDG_CACHE_HOME/callibench`` (default
 ``~/.cache/callibench``), named by a hash of its source and the flags, and loaded with ctypes. The
 shared object is written to a temporary name and renamed, so concurrent first uses are safe. A
-kernel may list several flag variants, tried in order (the raster kernel first with glibc's vector
-math library, libmvec, then without it); the first that builds is used. Where no compiler works,
+kernel may list several flag variants, tried in order (both kernels first with glibc's vector math
+library, libmvec, then without it); the first that builds is used, and a variant that failed to
+build is remembered (``<library>.failed`` beside it) instead of being recompiled by every process
+(delete the marker to retry). Where no compiler works,
 :func:`load` returns None with the reason from :func:`reason`, and callers fall back to their torch
 implementations; ``CALLIBENCH_NATIVE=0`` forces that fallback.
 """
@@ -103,6 +105,9 @@ def _expand(flags: list[str], tmpdir: str) -> tuple[list[str], list[str]]:
 def _build_variant(name: str, variant: int) -> ctypes.CDLL:
     src = Path(__file__).with_name(f"{name}_kernel.cpp")
     so = library_path(name, variant)
+    failed = so.with_name(so.name + ".failed")
+    if not so.is_file() and failed.is_file():
+        raise RuntimeError(f"an earlier build failed ({failed}): {failed.read_text(errors='replace')[-500:]}")
     if not so.is_file():
         cxx = os.environ.get("CXX") or shutil.which("g++") or shutil.which("c++")
         if cxx is None:
@@ -116,6 +121,8 @@ def _build_variant(name: str, variant: int) -> ctypes.CDLL:
                 p = subprocess.run([cxx, *_FLAGS, *opts, "-o", tmp, str(src), *libs], capture_output=True, text=True,
                                    timeout=300)
             if p.returncode != 0:
+                if variant + 1 < len(_variants(name)):  # a later variant may build: remember this failure
+                    failed.write_text(p.stderr.strip()[-2000:] or f"exit status {p.returncode}")
                 raise RuntimeError(f"{cxx} failed on {src.name}: {p.stderr.strip()[-500:]}")
             os.replace(tmp, so)
         finally:

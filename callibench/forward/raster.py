@@ -253,12 +253,16 @@ def _render_native(
         return None
     from . import raster_native
 
-    if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
-        raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
-    cap = float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px
     return raster_native.render_windows(poly, g, ex, B, T, H, W, margin_px=settings.margin * eps_px,
                                         gate_min=settings.gate_min, full_canvas=settings.full_canvas,
-                                        inv_eps=1.0 / eps_px, max_cover=_MAX_COVER, cap=cap)
+                                        inv_eps=1.0 / eps_px, max_cover=_MAX_COVER, cap=_cap_px(settings, eps_px))
+
+
+def _cap_px(settings: RasterSettings, eps_px: float) -> float:
+    """The native kernel's distance clamp in px (inf: none), from ``settings.sdf_clamp`` in units of eps."""
+    if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
+        raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
+    return float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px
 
 
 def render_contours(
@@ -419,8 +423,6 @@ def render_states(
         _check_stride(settings, N_POINTS)
         B, T = mu.shape[:2]
         ex, eps_px = _frame_args(B, T, gate, exposure, canvas, settings, dt, F.device)
-        if settings.sdf_clamp is not None and not settings.sdf_clamp > 0:
-            raise ValueError(f"RasterSettings.sdf_clamp must be > 0 (units of eps) or None, got {settings.sdf_clamp}")
         from . import raster_native
 
         M = _decode_px_matrix(dt, F.device).unflatten(1, (N_POINTS, 2))[:, :: settings.contour_stride].flatten(1)
@@ -428,8 +430,7 @@ def render_states(
             mu.reshape(B * T, 2), sigma.reshape(B * T), F.reshape(B * T, F_DIM), gate.reshape(B * T), ex, M, B, T,
             int(canvas.px), int(canvas.px), px_per_mm=canvas.px / canvas.size_mm, size_mm=canvas.size_mm,
             margin_px=settings.margin * eps_px, gate_min=settings.gate_min, full_canvas=settings.full_canvas,
-            inv_eps=1.0 / eps_px, max_cover=_MAX_COVER,
-            cap=float("inf") if settings.sdf_clamp is None else settings.sdf_clamp * eps_px)
+            inv_eps=1.0 / eps_px, max_cover=_MAX_COVER, cap=_cap_px(settings, eps_px))
     contours = decode_contour_torch(mu, sigma, F)
     return render_contours(contours, gate, canvas, settings, exposure)
 
