@@ -117,3 +117,50 @@ def test_native_scan_equals_the_sequential_reference_and_gradchecks():
     a32 = [x.detach().float() for x in args]
     torch.testing.assert_close(selective_scan(*a32, method="native"), selective_scan(*a32, method="sequential"),
                                rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.skipif(not __import__("callibench.forward.mamba", fromlist=["x"]).native_scan_available(),
+                    reason="native scan kernel unavailable (no C++ compiler)")
+def test_native_block_with_fused_softplus_and_gate_equals_the_torch_block():
+    """Mamba on the native scan (softplus of delta, the scan and the SiLU gate in one kernel node, B, C and z
+    read in place from the projections) against the same block on the chunked torch scan and on the
+    sequential reference: outputs and every parameter and input gradient, float64; gradcheck of the
+    fused node with strided B, C, z and a pre-activation above softplus' threshold of 20."""
+    from callibench.forward.mamba import _NativeScan
+
+    torch.manual_seed(0)
+    m = Mamba(8, d_state=4, chunk=8, scan="native").double()
+    x = torch.randn(2, 37, 8, dtype=torch.float64, requires_grad=True)
+    outs, grads = [], []
+    for scan in ("native", "sequential"):
+        m.scan = scan
+        y = m(x)
+        outs.append(y)
+        grads.append(torch.autograd.grad((y**2).sum(), [x, *m.parameters()]))
+    torch.testing.assert_close(outs[0], m(x, reference_scan=True), rtol=0, atol=1e-12)
+    torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=1e-12)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+
+    g = torch.Generator().manual_seed(1)
+    Bt, T, Dm, N = 2, 21, 5, 3
+    u = torch.randn(Bt, T, Dm, generator=g, dtype=torch.float64, requires_grad=True)
+    xd = torch.randn(Bt, T, Dm, generator=g, dtype=torch.float64) - 2
+    xd[0, 3, 1] = 25.0  # softplus passes x through above 20
+    xd.requires_grad_()
+    A = (-torch.rand(Dm, N, generator=g, dtype=torch.float64) * 3 - 0.1).requires_grad_()
+    proj = torch.randn(Bt, T, 1 + 2 * N, generator=g, dtype=torch.float64, requires_grad=True)
+    zz = torch.randn(Bt, T, 2 * Dm, generator=g, dtype=torch.float64, requires_grad=True)
+    D = torch.randn(Dm, generator=g, dtype=torch.float64, requires_grad=True)
+
+    def fused(u, xd, A, proj, zz, D):
+        _, B, C = torch.split(proj, [1, N, N], dim=-1)  # strided column blocks, read in place
+        return _NativeScan.apply(u, xd, A, B, C, D, zz[..., Dm:], True)
+
+    def torch_ref(u, xd, A, proj, zz, D):
+        _, B, C = torch.split(proj, [1, N, N], dim=-1)
+        return selective_scan_ref(u, torch.nn.functional.softplus(xd), A, B, C, D) * torch.nn.functional.silu(zz[..., Dm:])
+
+    args = (u, xd, A, proj, zz, D)
+    torch.testing.assert_close(fused(*args), torch_ref(*args), rtol=0, atol=1e-12)
+    assert torch.autograd.gradcheck(fused, args)

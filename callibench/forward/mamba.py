@@ -106,8 +106,8 @@ def _native_lib():
 
         p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
         for suf in ("f32", "f64"):
-            getattr(lib, f"cb_scan_forward_{suf}").argtypes = [p] * 6 + [i64] * 5 + [p, p, i32]
-            getattr(lib, f"cb_scan_backward_{suf}").argtypes = [p] * 6 + [i64] * 5 + [p] * 8 + [i32]
+            getattr(lib, f"cb_scan_forward_{suf}").argtypes = [p] * 7 + [i64] * 7 + [p] * 3 + [i32, i32]
+            getattr(lib, f"cb_scan_backward_{suf}").argtypes = [p] * 8 + [i64] * 7 + [p] * 9 + [i32, i32]
         _native_configured = True
     return lib
 
@@ -119,41 +119,78 @@ def native_scan_available(x: torch.Tensor | None = None) -> bool:
     return _native_lib() is not None
 
 
+def _frames(x: torch.Tensor, dt: torch.dtype) -> tuple[torch.Tensor, int]:
+    """``x`` (Bt, T, n) as ``dt`` with unit column stride and frames ``ld`` apart (a column block of a
+    wider contiguous tensor qualifies as it is, without a copy): (tensor, ld)."""
+    x = x.detach().to(dt)
+    Bt, T, n = x.shape
+    ld = x.stride(1) if T > 1 else n
+    if n > 0 and x.stride(2) == 1 and (T == 1 or x.stride(1) >= n) and (Bt == 1 or x.stride(0) == T * ld):
+        return x, ld
+    return x.contiguous(), n
+
+
+_SOFTPLUS = 1  # scan_kernel.cpp's flag: delta is the pre-activation of softplus
+
+
 class _NativeScan(torch.autograd.Function):
-    """The selective scan in C (forward and its adjoint), whole sequences at once, no (Bt, T, Dm, N) tensor."""
+    """The selective scan in C (forward and its adjoint), whole sequences at once, no (Bt, T, Dm, N) tensor;
+    optionally with delta = softplus(delta) and the output gated by SiLU(z) inside the kernel (one node)."""
 
     @staticmethod
-    def forward(ctx, u, delta, A, B, C, D):  # type: ignore[override]
+    def forward(ctx, u, delta, A, B, C, D, z, softplus):  # type: ignore[override]
         lib = _native_lib()
         dt = u.dtype
-        u, delta, A, B, C, D = (x.detach().to(dt).contiguous() for x in (u, delta, A, B, C, D))
+        u, delta, A, D = (x.detach().to(dt).contiguous() for x in (u, delta, A, D))
+        (B, ldb), (C, ldc) = _frames(B, dt), _frames(C, dt)
+        if ldb != ldc:
+            (B, ldb), (C, ldc) = (B.contiguous(), B.shape[2]), (C.contiguous(), C.shape[2])
+        z, ldz = _frames(z, dt) if z is not None else (None, 0)
         Bt, T, Dm = u.shape
         N = A.shape[1]
         K = _NATIVE_SEGMENT
         y = torch.empty_like(u)
-        ck = torch.empty(Bt, (T + K - 1) // K + 1, Dm, N, dtype=dt)
+        ypre = torch.empty_like(u) if z is not None else None
+        ck = torch.empty(Bt, (T + K - 1) // K + 1, N, Dm, dtype=dt)  # state-major checkpoints (scan_kernel.cpp)
+        flags = _SOFTPLUS if softplus else 0
         f = lib.cb_scan_forward_f32 if dt == torch.float32 else lib.cb_scan_forward_f64
-        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(), Bt, T, Dm, N, K,
-          y.data_ptr(), ck.data_ptr(), torch.get_num_threads())
-        ctx.save_for_backward(u, delta, A, B, C, D, ck)
+        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(),
+          z.data_ptr() if z is not None else None, Bt, T, Dm, N, K, ldb, ldz, y.data_ptr(),
+          ypre.data_ptr() if ypre is not None else None, ck.data_ptr(), flags, torch.get_num_threads())
+        ctx.save_for_backward(u, delta, A, B, C, D, z, ypre, ck)
+        ctx.ld, ctx.flags = (ldb, ldz), flags
         return y
 
     @staticmethod
     def backward(ctx, gy):  # type: ignore[override]
-        u, delta, A, B, C, D, ck = ctx.saved_tensors
+        u, delta, A, B, C, D, z, ypre, ck = ctx.saved_tensors
         lib = _native_lib()
         gy = gy.contiguous().to(u.dtype)
         Bt, T, Dm = u.shape
         N = A.shape[1]
         gu, gdelta = torch.empty_like(u), torch.empty_like(delta)
-        gB, gC = torch.zeros_like(B), torch.zeros_like(C)
+        gB = torch.zeros(Bt, T, N, dtype=u.dtype)
+        gC = torch.zeros(Bt, T, N, dtype=u.dtype)
         gA = torch.zeros(Bt, Dm, N, dtype=u.dtype)
         gD = torch.zeros(Bt, Dm, dtype=u.dtype)
+        gz = torch.empty_like(u) if z is not None else None
         f = lib.cb_scan_backward_f32 if u.dtype == torch.float32 else lib.cb_scan_backward_f64
-        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(), Bt, T, Dm, N,
-          _NATIVE_SEGMENT, ck.data_ptr(), gy.data_ptr(), gu.data_ptr(), gdelta.data_ptr(), gA.data_ptr(), gB.data_ptr(),
-          gC.data_ptr(), gD.data_ptr(), torch.get_num_threads())
-        return gu, gdelta, gA.sum(0), gB, gC, gD.sum(0)
+        f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(),
+          z.data_ptr() if z is not None else None, ypre.data_ptr() if ypre is not None else None,
+          Bt, T, Dm, N, _NATIVE_SEGMENT, *ctx.ld, ck.data_ptr(), gy.data_ptr(), gu.data_ptr(), gdelta.data_ptr(),
+          gA.data_ptr(), gB.data_ptr(), gC.data_ptr(), gD.data_ptr(), gz.data_ptr() if gz is not None else None,
+          ctx.flags, torch.get_num_threads())
+        return gu, gdelta, gA.sum(0), gB, gC, gD.sum(0), gz, None
+
+
+def _resolve(method: str, u: torch.Tensor) -> str:
+    """``method`` with "auto" resolved ("native" where it applies to ``u`` and builds, else "sequential")."""
+    if method == "auto":
+        return "native" if native_scan_available(u) else "sequential"
+    if method == "native" and not native_scan_available(u):
+        raise RuntimeError("scan method 'native' needs CPU float32/float64 tensors and a C++ compiler: "
+                           f"{__import__('callibench.forward.native', fromlist=['reason']).reason('scan') or f'got {u.device} {u.dtype}'}")
+    return method
 
 
 def selective_scan(
@@ -188,13 +225,9 @@ def selective_scan(
     Bt T Dm N floats: 0.9 GB for 32 x 384 frames at the paper's d_inner 384, N 16), at the
     cost of a second forward pass.
     """
-    if method == "auto":
-        method = "native" if native_scan_available(u) else "sequential"
+    method = _resolve(method, u)
     if method == "native":
-        if not native_scan_available(u):
-            raise RuntimeError("scan method 'native' needs CPU float32/float64 tensors and a C++ compiler: "
-                               f"{__import__('callibench.forward.native', fromlist=['reason']).reason('scan') or f'got {u.device} {u.dtype}'}")
-        return _NativeScan.apply(u, delta, A, B, C, D)
+        return _NativeScan.apply(u, delta, A, B, C, D, None, False)
     if method not in _CHUNK_SCANS:
         raise ValueError(f"scan method must be one of {sorted(_CHUNK_SCANS) + ['auto', 'native']}, got {method!r}")
     fn = _CHUNK_SCANS[method]
@@ -268,8 +301,12 @@ class Mamba(nn.Module):
         u = self.conv(Fn.pad(u.transpose(1, 2), (self.d_conv - 1, 0)))[..., :T].transpose(1, 2)
         u = Fn.silu(u)
         dt, Bm, Cm = torch.split(self.x_proj(u), [self.dt_rank, self.d_state, self.d_state], dim=-1)
-        delta = Fn.softplus(self.dt_proj(dt))
         A = -torch.exp(self.A_log)
+        if not reference_scan and _resolve(self.scan, u) == "native":
+            # One kernel node for softplus, the scan and the SiLU gate; B, C and z are read in place from
+            # the projections' outputs.
+            return self.out_proj(_NativeScan.apply(u, self.dt_proj(dt), A, Bm, Cm, self.D, z, True))
+        delta = Fn.softplus(self.dt_proj(dt))
         if reference_scan:
             y = selective_scan_ref(u, delta, A, Bm, Cm, self.D)
         else:

@@ -2,11 +2,19 @@
 //
 //   h_t = exp(delta_t A) * h_{t-1} + delta_t B_t u_t,   y_t = C_t . h_t + D u_t     (per channel d)
 //
-// u, delta: (Bt, T, Dm); B, C: (Bt, T, N); A: (Dm, N); D: (Dm). Batch items are independent and run
-// in parallel. The forward pass keeps the state every K frames (ckpt: (Bt, T/K + 1, Dm, N)); the
-// backward pass recomputes each K-frame segment's states from its checkpoint and runs the
-// recurrence's adjoint backwards through it, so no (Bt, T, Dm, N) tensor is ever stored.
-// Built with -ffast-math (see native.py): exp vectorises; there are no infinities or NaNs to keep.
+// u: (Bt, T, Dm) contiguous; delta: (Bt, T, Dm) contiguous, or with SOFTPLUS the pre-activation x of
+// delta = softplus(x) (torch's softplus: x above 20 passes through); A: (Dm, N); D: (Dm); B, C: (Bt, T, N)
+// with frame stride ldbc (so they may be column blocks of one projection's output). With a gate z
+// (frame stride ldz; null for none) the output is y_t * SiLU(z_t) and the ungated y_t is kept (ypre) for
+// the backward pass. Batch items are independent and run in parallel.
+//
+// The state is held state-major, h[n][d] (N, Dm), so every inner loop runs over the channels d
+// (contiguous in u, delta, y and their gradients) as SIMD lanes: y_t accumulates per channel with no
+// horizontal sum; only d loss / d B_t and d loss / d C_t sum over the channels, once per (t, n). The
+// forward pass keeps the state every K frames (ckpt: (Bt, T/K + 1, N, Dm)); the backward pass
+// recomputes each K-frame segment's states from its checkpoint and runs the recurrence's adjoint
+// backwards through it, so no (Bt, T, Dm, N) tensor is ever stored.
+// Built with reassociation (see native.py): the channel sums vectorise; there are no infinities or NaNs.
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -14,123 +22,210 @@
 
 namespace {
 
+constexpr int SOFTPLUS = 1;
+
+// A (Dm, N) -> AT (N, Dm).
 template <typename T>
-void scan_forward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, int64_t Bt, int64_t Tn,
-                  int64_t Dm, int64_t N, int64_t K, T* y, T* ckpt, int nthreads) {
+std::vector<T> transpose_A(const T* A, int64_t Dm, int64_t N) {
+  std::vector<T> AT(N * Dm);
+  for (int64_t d = 0; d < Dm; ++d)
+    for (int64_t n = 0; n < N; ++n) AT[n * Dm + d] = A[d * N + n];
+  return AT;
+}
+
+// One frame's steps delta (and delta u) from its row x of delta or of its pre-activation.
+template <typename T>
+inline void frame_steps(const T* x, const T* ut, int64_t Dm, bool softplus, T* dl, T* du) {
+  if (softplus) {
+#pragma omp simd
+    for (int64_t d = 0; d < Dm; ++d) {
+      const T v = x[d];
+      dl[d] = v > T(20) ? v : std::log1p(std::exp(v));
+    }
+  } else {
+    std::memcpy(dl, x, sizeof(T) * Dm);
+  }
+#pragma omp simd
+  for (int64_t d = 0; d < Dm; ++d) du[d] = dl[d] * ut[d];
+}
+
+template <typename T>
+void scan_forward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z, int64_t Bt,
+                  int64_t Tn, int64_t Dm, int64_t N, int64_t K, int64_t ldbc, int64_t ldz, T* y, T* ypre, T* ckpt,
+                  int flags, int nthreads) {
   const int64_t nck = (Tn + K - 1) / K + 1;
+  const std::vector<T> AT = transpose_A(A, Dm, N);
+  const bool sp = flags & SOFTPLUS;
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t b = 0; b < Bt; ++b) {
-    std::vector<T> h(Dm * N, T(0));
-    T* ck = ckpt + b * nck * Dm * N;
+    std::vector<T> h(N * Dm, T(0)), dl(Dm), du(Dm), acc(Dm);
+    T* ck = ckpt + b * nck * N * Dm;
     for (int64_t t = 0; t < Tn; ++t) {
-      if (t % K == 0) std::memcpy(ck + (t / K) * Dm * N, h.data(), sizeof(T) * Dm * N);
-      const T* ut = u + (b * Tn + t) * Dm;
-      const T* dt = delta + (b * Tn + t) * Dm;
-      const T* Bt_ = B + (b * Tn + t) * N;
-      const T* Ct = C + (b * Tn + t) * N;
-      T* yt = y + (b * Tn + t) * Dm;
-      for (int64_t d = 0; d < Dm; ++d) {
-        const T dd = dt[d], du = dd * ut[d];
-        T* hd = h.data() + d * N;
-        const T* Ad = A + d * N;
-        T acc = 0;
-#pragma omp simd reduction(+ : acc)
-        for (int64_t n = 0; n < N; ++n) {
-          const T hn = std::exp(dd * Ad[n]) * hd[n] + du * Bt_[n];
-          hd[n] = hn;
-          acc += Ct[n] * hn;
+      if (t % K == 0) std::memcpy(ck + (t / K) * N * Dm, h.data(), sizeof(T) * N * Dm);
+      const int64_t r = b * Tn + t;
+      const T* ut = u + r * Dm;
+      const T* Bt_ = B + r * ldbc;
+      const T* Ct = C + r * ldbc;
+      frame_steps(delta + r * Dm, ut, Dm, sp, dl.data(), du.data());
+#pragma omp simd
+      for (int64_t d = 0; d < Dm; ++d) acc[d] = T(0);
+      for (int64_t n = 0; n < N; ++n) {
+        const T bn = Bt_[n], cn = Ct[n];
+        T* hn = h.data() + n * Dm;
+        const T* An = AT.data() + n * Dm;
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) {
+          const T v = std::exp(dl[d] * An[d]) * hn[d] + du[d] * bn;
+          hn[d] = v;
+          acc[d] += cn * v;
         }
-        yt[d] = acc + D[d] * ut[d];
+      }
+      T* yt = y + r * Dm;
+      if (z) {
+        const T* zt = z + r * ldz;
+        T* yp = ypre + r * Dm;
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) {
+          const T v = acc[d] + D[d] * ut[d], zz = zt[d];
+          yp[d] = v;
+          yt[d] = v * (zz / (T(1) + std::exp(-zz)));  // y * SiLU(z)
+        }
+      } else {
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) yt[d] = acc[d] + D[d] * ut[d];
       }
     }
   }
 }
 
 template <typename T>
-void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, int64_t Bt, int64_t Tn,
-                   int64_t Dm, int64_t N, int64_t K, const T* ckpt, const T* gy, T* gu, T* gdelta, T* gA_part, T* gB,
-                   T* gC, T* gD_part, int nthreads) {
+void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z,
+                   const T* ypre, int64_t Bt, int64_t Tn, int64_t Dm, int64_t N, int64_t K, int64_t ldbc, int64_t ldz,
+                   const T* ckpt, const T* gy, T* gu, T* gdelta, T* gA_part, T* gB, T* gC, T* gD_part, T* gz,
+                   int flags, int nthreads) {
   const int64_t nck = (Tn + K - 1) / K + 1;
+  const std::vector<T> AT = transpose_A(A, Dm, N);
+  const bool sp = flags & SOFTPLUS;
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t b = 0; b < Bt; ++b) {
-    std::vector<T> hs((K + 1) * Dm * N);  // states h_{s-1} .. h_{e-1} of one segment
-    std::vector<T> as(K * Dm * N);        // their decays exp(delta_t A)
-    std::vector<T> gh(Dm * N, T(0));
-    T* gA = gA_part + b * Dm * N;
+    std::vector<T> hs((K + 1) * N * Dm);  // states h_{s-1} .. h_{e-1} of one segment, each (N, Dm)
+    std::vector<T> as(K * N * Dm);        // their decays exp(delta_t A)
+    std::vector<T> gh(N * Dm, T(0)), gAT(N * Dm, T(0)), dl(Dm), du(Dm), g(Dm), gdel(Dm), guu(Dm);
     T* gD = gD_part + b * Dm;
-    const T* ck = ckpt + b * nck * Dm * N;
+    const T* ck = ckpt + b * nck * N * Dm;
     for (int64_t seg = (Tn - 1) / K; seg >= 0; --seg) {
       const int64_t s = seg * K, e = (s + K < Tn) ? s + K : Tn;
-      std::memcpy(hs.data(), ck + seg * Dm * N, sizeof(T) * Dm * N);
+      std::memcpy(hs.data(), ck + seg * N * Dm, sizeof(T) * N * Dm);
       for (int64_t t = s; t < e; ++t) {  // recompute the segment's states
-        const T* ut = u + (b * Tn + t) * Dm;
-        const T* dt = delta + (b * Tn + t) * Dm;
-        const T* Bt_ = B + (b * Tn + t) * N;
-        const T* hp = hs.data() + (t - s) * Dm * N;
-        T* hn = hs.data() + (t - s + 1) * Dm * N;
-        T* at = as.data() + (t - s) * Dm * N;
-        for (int64_t d = 0; d < Dm; ++d) {
-          const T dd = dt[d], du = dd * ut[d];
-          const T* Ad = A + d * N;
+        const int64_t r = b * Tn + t;
+        const T* Bt_ = B + r * ldbc;
+        const T* hp = hs.data() + (t - s) * N * Dm;
+        T* hc = hs.data() + (t - s + 1) * N * Dm;
+        T* at = as.data() + (t - s) * N * Dm;
+        frame_steps(delta + r * Dm, u + r * Dm, Dm, sp, dl.data(), du.data());
+        for (int64_t n = 0; n < N; ++n) {
+          const T bn = Bt_[n];
+          const T* An = AT.data() + n * Dm;
 #pragma omp simd
-          for (int64_t n = 0; n < N; ++n) {
-            const T a = std::exp(dd * Ad[n]);
-            at[d * N + n] = a;
-            hn[d * N + n] = a * hp[d * N + n] + du * Bt_[n];
+          for (int64_t d = 0; d < Dm; ++d) {
+            const T a = std::exp(dl[d] * An[d]);
+            at[n * Dm + d] = a;
+            hc[n * Dm + d] = a * hp[n * Dm + d] + du[d] * bn;
           }
         }
       }
       for (int64_t t = e - 1; t >= s; --t) {
-        const T* ut = u + (b * Tn + t) * Dm;
-        const T* dt = delta + (b * Tn + t) * Dm;
-        const T* Bt_ = B + (b * Tn + t) * N;
-        const T* Ct = C + (b * Tn + t) * N;
-        const T* gyt = gy + (b * Tn + t) * Dm;
-        const T* hp = hs.data() + (t - s) * Dm * N;
-        const T* hc = hs.data() + (t - s + 1) * Dm * N;
-        T* gut = gu + (b * Tn + t) * Dm;
-        T* gdt = gdelta + (b * Tn + t) * Dm;
-        T* gBt = gB + (b * Tn + t) * N;
-        T* gCt = gC + (b * Tn + t) * N;
-        const T* at = as.data() + (t - s) * Dm * N;
-        for (int64_t d = 0; d < Dm; ++d) {
-          const T g = gyt[d], dd = dt[d], uu = ut[d];
-          const T* Ad = A + d * N;
-          T* ghd = gh.data() + d * N;
-          T gdel = 0, guu = g * D[d];
-          gD[d] += g * uu;
-#pragma omp simd reduction(+ : gdel, guu)
-          for (int64_t n = 0; n < N; ++n) {
-            const T a = at[d * N + n];
-            const T G = ghd[n] + g * Ct[n];  // d loss / d h_t
-            gCt[n] += g * hc[d * N + n];
-            const T ga = G * hp[d * N + n];
-            gdel += ga * a * Ad[n] + G * Bt_[n] * uu;
-            gA[d * N + n] += ga * a * dd;
-            gBt[n] += G * dd * uu;
-            guu += G * dd * Bt_[n];
-            ghd[n] = G * a;  // d loss / d h_{t-1}
+        const int64_t r = b * Tn + t;
+        const T* ut = u + r * Dm;
+        const T* Bt_ = B + r * ldbc;
+        const T* Ct = C + r * ldbc;
+        const T* gyt = gy + r * Dm;
+        const T* hp = hs.data() + (t - s) * N * Dm;
+        const T* hc = hs.data() + (t - s + 1) * N * Dm;
+        const T* at = as.data() + (t - s) * N * Dm;
+        T* gBt = gB + r * N;
+        T* gCt = gC + r * N;
+        frame_steps(delta + r * Dm, ut, Dm, sp, dl.data(), du.data());
+        if (z) {  // through the gate: d/dy (y SiLU(z)) = SiLU(z), d/dz = y s (1 + z (1 - s)), s = sigmoid(z)
+          const T* zt = z + r * ldz;
+          const T* yp = ypre + r * Dm;
+          T* gzt = gz + r * Dm;
+#pragma omp simd
+          for (int64_t d = 0; d < Dm; ++d) {
+            const T zz = zt[d], sg = T(1) / (T(1) + std::exp(-zz));
+            g[d] = gyt[d] * (zz * sg);
+            gzt[d] = gyt[d] * yp[d] * (sg * (T(1) + zz * (T(1) - sg)));
           }
-          gut[d] = guu;
-          gdt[d] = gdel;
+        } else {
+          std::memcpy(g.data(), gyt, sizeof(T) * Dm);
+        }
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) {
+          gD[d] += g[d] * ut[d];
+          gdel[d] = T(0);
+          guu[d] = g[d] * D[d];
+        }
+        for (int64_t n = 0; n < N; ++n) {
+          const T bn = Bt_[n], cn = Ct[n];
+          const T* An = AT.data() + n * Dm;
+          const T* an = at + n * Dm;
+          const T* hpn = hp + n * Dm;
+          const T* hcn = hc + n * Dm;
+          T* ghn = gh.data() + n * Dm;
+          T* gAn = gAT.data() + n * Dm;
+          T sc = 0, sb = 0;
+#pragma omp simd reduction(+ : sc, sb)
+          for (int64_t d = 0; d < Dm; ++d) {
+            const T gd = g[d], a = an[d];
+            const T G = ghn[d] + gd * cn;  // d loss / d h_t
+            sc += gd * hcn[d];
+            const T gaa = G * hpn[d] * a;  // d loss / d (delta_t A) through the decay
+            const T Gb = G * bn;
+            gdel[d] += gaa * An[d] + Gb * ut[d];
+            gAn[d] += gaa * dl[d];
+            sb += G * du[d];
+            guu[d] += Gb * dl[d];
+            ghn[d] = G * a;  // d loss / d h_{t-1}
+          }
+          gCt[n] += sc;
+          gBt[n] += sb;
+        }
+        T* gut = gu + r * Dm;
+        T* gdt = gdelta + r * Dm;
+        std::memcpy(gut, guu.data(), sizeof(T) * Dm);
+        if (sp) {  // torch's softplus backward: g * sigmoid(x), x above 20 passes g through
+          const T* xt = delta + r * Dm;
+#pragma omp simd
+          for (int64_t d = 0; d < Dm; ++d) {
+            const T v = xt[d], ez = std::exp(v);
+            gdt[d] = v > T(20) ? gdel[d] : gdel[d] * ez / (ez + T(1));
+          }
+        } else {
+          std::memcpy(gdt, gdel.data(), sizeof(T) * Dm);
         }
       }
     }
+    T* gA = gA_part + b * Dm * N;
+    for (int64_t d = 0; d < Dm; ++d)
+      for (int64_t n = 0; n < N; ++n) gA[d * N + n] = gAT[n * Dm + d];
   }
 }
 
 }  // namespace
 
 extern "C" {
-#define CB_SCAN(T, SUF)                                                                                              \
-  void cb_scan_forward_##SUF(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, int64_t Bt, \
-                             int64_t Tn, int64_t Dm, int64_t N, int64_t K, T* y, T* ckpt, int nthreads) {            \
-    scan_forward<T>(u, delta, A, B, C, D, Bt, Tn, Dm, N, K, y, ckpt, nthreads);                                      \
-  }                                                                                                                  \
-  void cb_scan_backward_##SUF(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, int64_t Bt, \
-                              int64_t Tn, int64_t Dm, int64_t N, int64_t K, const T* ckpt, const T* gy, T* gu,       \
-                              T* gdelta, T* gA, T* gB, T* gC, T* gD, int nthreads) {                                 \
-    scan_backward<T>(u, delta, A, B, C, D, Bt, Tn, Dm, N, K, ckpt, gy, gu, gdelta, gA, gB, gC, gD, nthreads);        \
+#define CB_SCAN(T, SUF)                                                                                               \
+  void cb_scan_forward_##SUF(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z,  \
+                             int64_t Bt, int64_t Tn, int64_t Dm, int64_t N, int64_t K, int64_t ldbc, int64_t ldz,    \
+                             T* y, T* ypre, T* ckpt, int flags, int nthreads) {                                      \
+    scan_forward<T>(u, delta, A, B, C, D, z, Bt, Tn, Dm, N, K, ldbc, ldz, y, ypre, ckpt, flags, nthreads);            \
+  }                                                                                                                   \
+  void cb_scan_backward_##SUF(const T* u, const T* delta, const T* A, const T* B, const T* C, const T* D, const T* z, \
+                              const T* ypre, int64_t Bt, int64_t Tn, int64_t Dm, int64_t N, int64_t K, int64_t ldbc,  \
+                              int64_t ldz, const T* ckpt, const T* gy, T* gu, T* gdelta, T* gA, T* gB, T* gC, T* gD,  \
+                              T* gz, int flags, int nthreads) {                                                       \
+    scan_backward<T>(u, delta, A, B, C, D, z, ypre, Bt, Tn, Dm, N, K, ldbc, ldz, ckpt, gy, gu, gdelta, gA, gB, gC, gD, \
+                     gz, flags, nthreads);                                                                            \
   }
 CB_SCAN(float, f32)
 CB_SCAN(double, f64)
