@@ -164,3 +164,21 @@ def test_native_block_with_fused_softplus_and_gate_equals_the_torch_block():
     args = (u, xd, A, proj, zz, D)
     torch.testing.assert_close(fused(*args), torch_ref(*args), rtol=0, atol=1e-12)
     assert torch.autograd.gradcheck(fused, args)
+
+
+@pytest.mark.skipif(not __import__("callibench.forward.mamba", fromlist=["x"]).native_scan_available(),
+                    reason="native scan kernel unavailable (no C++ compiler)")
+def test_native_causal_conv_silu_equals_torch_and_gradchecks():
+    """The native SiLU(causal depthwise conv) on a strided column block (as it reads in_proj's output)
+    against torch's conv1d with left padding, float64; gradcheck; T shorter than the kernel."""
+    from callibench.forward.mamba import _NativeConvSiLU
+
+    g = torch.Generator().manual_seed(2)
+    for T in (11, 2):
+        xx = torch.randn(2, T, 10, generator=g, dtype=torch.float64, requires_grad=True)
+        w = torch.randn(5, 1, 4, generator=g, dtype=torch.float64, requires_grad=True)
+        b = torch.randn(5, generator=g, dtype=torch.float64, requires_grad=True)
+        ref = torch.nn.functional.silu(torch.nn.functional.conv1d(
+            torch.nn.functional.pad(xx[..., 5:].transpose(1, 2), (3, 0)), w, b, groups=5)).transpose(1, 2)
+        torch.testing.assert_close(_NativeConvSiLU.apply(xx[..., 5:], w, b), ref, rtol=0, atol=1e-12)
+        assert torch.autograd.gradcheck(lambda xx, w, b: _NativeConvSiLU.apply(xx[..., 5:], w, b), (xx, w, b))

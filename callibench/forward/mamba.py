@@ -108,6 +108,8 @@ def _native_lib():
         for suf in ("f32", "f64"):
             getattr(lib, f"cb_scan_forward_{suf}").argtypes = [p] * 7 + [i64] * 7 + [p] * 3 + [i32, i32]
             getattr(lib, f"cb_scan_backward_{suf}").argtypes = [p] * 8 + [i64] * 7 + [p] * 9 + [i32, i32]
+            getattr(lib, f"cb_conv_silu_forward_{suf}").argtypes = [p, i64, p, p] + [i64] * 4 + [p, p, i32]
+            getattr(lib, f"cb_conv_silu_backward_{suf}").argtypes = [p, i64, p, p, p] + [i64] * 4 + [p, p, p, i32]
         _native_configured = True
     return lib
 
@@ -181,6 +183,40 @@ class _NativeScan(torch.autograd.Function):
           gA.data_ptr(), gB.data_ptr(), gC.data_ptr(), gD.data_ptr(), gz.data_ptr() if gz is not None else None,
           ctx.flags, torch.get_num_threads())
         return gu, gdelta, gA.sum(0), gB, gC, gD.sum(0), gz, None
+
+
+class _NativeConvSiLU(torch.autograd.Function):
+    """SiLU(causal depthwise conv1d(x)) in C, x (Bt, T, Dm) read in place (frames may be ``ld`` apart),
+    weight (Dm, 1, Kc), bias (Dm,): no transposes, padding or separate SiLU node."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):  # type: ignore[override]
+        lib = _native_lib()
+        dt = x.dtype
+        x, ld = _frames(x, dt)
+        w, b = weight.detach().to(dt).reshape(weight.shape[0], -1).contiguous(), bias.detach().to(dt).contiguous()
+        Bt, T, Dm = x.shape
+        pre, out = torch.empty(Bt, T, Dm, dtype=dt), torch.empty(Bt, T, Dm, dtype=dt)
+        f = lib.cb_conv_silu_forward_f32 if dt == torch.float32 else lib.cb_conv_silu_forward_f64
+        f(x.data_ptr(), ld, w.data_ptr(), b.data_ptr(), Bt, T, Dm, w.shape[1], pre.data_ptr(), out.data_ptr(),
+          torch.get_num_threads())
+        ctx.save_for_backward(x, w, pre)
+        ctx.ld, ctx.wshape = ld, weight.shape
+        return out
+
+    @staticmethod
+    def backward(ctx, gout):  # type: ignore[override]
+        x, w, pre = ctx.saved_tensors
+        lib = _native_lib()
+        dt = x.dtype
+        gout = gout.contiguous().to(dt)
+        Bt, T, Dm = x.shape
+        gx = torch.empty(Bt, T, Dm, dtype=dt)
+        gw, gb = torch.zeros(Bt, Dm, w.shape[1], dtype=dt), torch.zeros(Bt, Dm, dtype=dt)
+        f = lib.cb_conv_silu_backward_f32 if dt == torch.float32 else lib.cb_conv_silu_backward_f64
+        f(x.data_ptr(), ctx.ld, w.data_ptr(), pre.data_ptr(), gout.data_ptr(), Bt, T, Dm, w.shape[1], gx.data_ptr(),
+          gw.data_ptr(), gb.data_ptr(), torch.get_num_threads())
+        return gx, gw.sum(0).reshape(ctx.wshape), gb.sum(0)
 
 
 def _resolve(method: str, u: torch.Tensor) -> str:
@@ -297,12 +333,16 @@ class Mamba(nn.Module):
         """x (B, T, d_model) -> (B, T, d_model), causal. ``reference_scan`` uses the sequential scan."""
         T = x.shape[1]
         u, z = self.in_proj(x).chunk(2, dim=-1)
-        # Causal depthwise conv: pad d_conv - 1 frames on the left only.
-        u = self.conv(Fn.pad(u.transpose(1, 2), (self.d_conv - 1, 0)))[..., :T].transpose(1, 2)
-        u = Fn.silu(u)
+        native = not reference_scan and _resolve(self.scan, u) == "native"
+        if native:  # conv + SiLU in one kernel node, reading u in place from in_proj's output
+            u = _NativeConvSiLU.apply(u, self.conv.weight, self.conv.bias)
+        else:
+            # Causal depthwise conv: pad d_conv - 1 frames on the left only.
+            u = self.conv(Fn.pad(u.transpose(1, 2), (self.d_conv - 1, 0)))[..., :T].transpose(1, 2)
+            u = Fn.silu(u)
         dt, Bm, Cm = torch.split(self.x_proj(u), [self.dt_rank, self.d_state, self.d_state], dim=-1)
         A = -torch.exp(self.A_log)
-        if not reference_scan and _resolve(self.scan, u) == "native":
+        if native:
             # One kernel node for softplus, the scan and the SiLU gate; B, C and z are read in place from
             # the projections' outputs.
             return self.out_proj(_NativeScan.apply(u, self.dt_proj(dt), A, Bm, Cm, self.D, z, True))

@@ -211,6 +211,81 @@ void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* 
   }
 }
 
+// Causal depthwise convolution along time followed by SiLU (the Mamba block's input path), channels as
+// SIMD lanes: pre[t, d] = bias[d] + sum_k w[d, k] x[t - (Kc - 1) + k, d] (x = 0 before the first frame),
+// out = SiLU(pre). x: (Bt, T, Dm) with frame stride ldx; w: (Dm, Kc); pre, out: (Bt, T, Dm).
+template <typename T>
+void conv_silu_forward(const T* x, int64_t ldx, const T* w, const T* bias, int64_t Bt, int64_t Tn, int64_t Dm,
+                       int64_t Kc, T* pre, T* out, int nthreads) {
+  std::vector<T> wT(Kc * Dm);
+  for (int64_t d = 0; d < Dm; ++d)
+    for (int64_t k = 0; k < Kc; ++k) wT[k * Dm + d] = w[d * Kc + k];
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t b = 0; b < Bt; ++b) {
+    for (int64_t t = 0; t < Tn; ++t) {
+      T* p = pre + (b * Tn + t) * Dm;
+      T* o = out + (b * Tn + t) * Dm;
+      std::memcpy(p, bias, sizeof(T) * Dm);
+      for (int64_t k = 0; k < Kc; ++k) {
+        const int64_t s = t - (Kc - 1) + k;
+        if (s < 0) continue;
+        const T* xs = x + (b * Tn + s) * ldx;
+        const T* wk = wT.data() + k * Dm;
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) p[d] += wk[d] * xs[d];
+      }
+#pragma omp simd
+      for (int64_t d = 0; d < Dm; ++d) o[d] = p[d] / (T(1) + std::exp(-p[d]));
+    }
+  }
+}
+
+// Its adjoint: gx (Bt, T, Dm) dense, gw_part (Bt, Dm, Kc) and gb_part (Bt, Dm) per batch item (summed by the caller).
+template <typename T>
+void conv_silu_backward(const T* x, int64_t ldx, const T* w, const T* pre, const T* gout, int64_t Bt, int64_t Tn,
+                        int64_t Dm, int64_t Kc, T* gx, T* gw_part, T* gb_part, int nthreads) {
+  std::vector<T> wT(Kc * Dm);
+  for (int64_t d = 0; d < Dm; ++d)
+    for (int64_t k = 0; k < Kc; ++k) wT[k * Dm + d] = w[d * Kc + k];
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t b = 0; b < Bt; ++b) {
+    std::vector<T> gwT(Kc * Dm, T(0)), gp(Tn * Dm);
+    T* gb = gb_part + b * Dm;
+    for (int64_t t = 0; t < Tn; ++t) {  // d loss / d pre, through SiLU
+      const T* p = pre + (b * Tn + t) * Dm;
+      const T* go = gout + (b * Tn + t) * Dm;
+      T* g = gp.data() + t * Dm;
+#pragma omp simd
+      for (int64_t d = 0; d < Dm; ++d) {
+        const T sg = T(1) / (T(1) + std::exp(-p[d]));
+        g[d] = go[d] * (sg * (T(1) + p[d] * (T(1) - sg)));
+        gb[d] += g[d];
+      }
+    }
+    for (int64_t s = 0; s < Tn; ++s) {  // input frame s feeds outputs s .. s + Kc - 1
+      const T* xs = x + (b * Tn + s) * ldx;
+      T* gxs = gx + (b * Tn + s) * Dm;
+#pragma omp simd
+      for (int64_t d = 0; d < Dm; ++d) gxs[d] = T(0);
+      for (int64_t k = 0; k < Kc; ++k) {
+        const int64_t t = s + (Kc - 1) - k;
+        if (t >= Tn) continue;
+        const T* g = gp.data() + t * Dm;
+        const T* wk = wT.data() + k * Dm;
+        T* gwk = gwT.data() + k * Dm;
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) {
+          gxs[d] += wk[d] * g[d];
+          gwk[d] += g[d] * xs[d];
+        }
+      }
+    }
+    T* gw = gw_part + b * Dm * Kc;
+    for (int64_t d = 0; d < Dm; ++d)
+      for (int64_t k = 0; k < Kc; ++k) gw[d * Kc + k] = gwT[k * Dm + d];
+  }
+}
+
 }  // namespace
 
 extern "C" {
@@ -226,6 +301,14 @@ extern "C" {
                               T* gz, int flags, int nthreads) {                                                       \
     scan_backward<T>(u, delta, A, B, C, D, z, ypre, Bt, Tn, Dm, N, K, ldbc, ldz, ckpt, gy, gu, gdelta, gA, gB, gC, gD, \
                      gz, flags, nthreads);                                                                            \
+  }                                                                                                                   \
+  void cb_conv_silu_forward_##SUF(const T* x, int64_t ldx, const T* w, const T* bias, int64_t Bt, int64_t Tn,       \
+                                  int64_t Dm, int64_t Kc, T* pre, T* out, int nthreads) {                            \
+    conv_silu_forward<T>(x, ldx, w, bias, Bt, Tn, Dm, Kc, pre, out, nthreads);                                        \
+  }                                                                                                                   \
+  void cb_conv_silu_backward_##SUF(const T* x, int64_t ldx, const T* w, const T* pre, const T* gout, int64_t Bt,      \
+                                   int64_t Tn, int64_t Dm, int64_t Kc, T* gx, T* gw, T* gb, int nthreads) {           \
+    conv_silu_backward<T>(x, ldx, w, pre, gout, Bt, Tn, Dm, Kc, gx, gw, gb, nthreads);                                \
   }
 CB_SCAN(float, f32)
 CB_SCAN(double, f64)

@@ -178,11 +178,13 @@ class ContactSurrogate(nn.Module):
         x = self.embed(surrogate_features(pos, quat, self.norm))
         for blk in self.blocks:
             x = blk(x)
-        out = self.head(self.out_norm(x))
-        logit = out[..., 0]
-        mu = pos[..., :2] + self.config.mu_scale_mm * out[..., 1:3]
-        sigma = Fn.softplus(out[..., 3])
-        return {"logit": logit, "c": torch.sigmoid(logit), "mu": mu, "sigma": sigma, "F": out[..., 4:]}
+        # One split, not four slices: its backward concatenates the parts' gradients once instead of
+        # filling a zero (B, T, 68) gradient per slice.
+        logit, off, s, F = torch.split(self.head(self.out_norm(x)), [1, 2, 1, F_DIM], dim=-1)
+        logit = logit.squeeze(-1)
+        mu = pos[..., :2] + self.config.mu_scale_mm * off
+        sigma = Fn.softplus(s.squeeze(-1))
+        return {"logit": logit, "c": torch.sigmoid(logit), "mu": mu, "sigma": sigma, "F": F}
 
     @torch.no_grad()
     def predict_states(self, pos: np.ndarray, quat: np.ndarray) -> ContactStates:
