@@ -141,6 +141,13 @@ def test_native_block_with_fused_softplus_and_gate_equals_the_torch_block():
     torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=1e-12)
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+    # Frozen block (the kernel skips d loss / d A) and no-grad forward (no checkpoints kept): same values.
+    m.scan = "native"
+    for p in m.parameters():
+        p.requires_grad_(False)
+    torch.testing.assert_close(torch.autograd.grad((m(x) ** 2).sum(), x)[0], grads[1][0], rtol=1e-10, atol=1e-10)
+    with torch.no_grad():
+        torch.testing.assert_close(m(x), outs[1], rtol=0, atol=1e-12)
 
     g = torch.Generator().manual_seed(1)
     Bt, T, Dm, N = 2, 21, 5, 3
@@ -155,7 +162,7 @@ def test_native_block_with_fused_softplus_and_gate_equals_the_torch_block():
 
     def fused(u, xd, A, proj, zz, D):
         _, B, C = torch.split(proj, [1, N, N], dim=-1)  # strided column blocks, read in place
-        return _NativeScan.apply(u, xd, A, B, C, D, zz[..., Dm:], True)
+        return _NativeScan.apply(u, xd, A, B, C, D, zz[..., Dm:], True, True)
 
     def torch_ref(u, xd, A, proj, zz, D):
         _, B, C = torch.split(proj, [1, N, N], dim=-1)

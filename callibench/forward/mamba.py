@@ -132,7 +132,7 @@ def _frames(x: torch.Tensor, dt: torch.dtype) -> tuple[torch.Tensor, int]:
     return x.contiguous(), n
 
 
-_SOFTPLUS = 1  # scan_kernel.cpp's flag: delta is the pre-activation of softplus
+_SOFTPLUS, _NO_GRAD_A, _NO_CKPT = 1, 2, 4  # scan_kernel.cpp's flags
 
 
 class _NativeScan(torch.autograd.Function):
@@ -140,7 +140,7 @@ class _NativeScan(torch.autograd.Function):
     optionally with delta = softplus(delta) and the output gated by SiLU(z) inside the kernel (one node)."""
 
     @staticmethod
-    def forward(ctx, u, delta, A, B, C, D, z, softplus):  # type: ignore[override]
+    def forward(ctx, u, delta, A, B, C, D, z, softplus, keep):  # type: ignore[override]
         lib = _native_lib()
         dt = u.dtype
         u, delta, A, D = (x.detach().to(dt).contiguous() for x in (u, delta, A, D))
@@ -152,13 +152,15 @@ class _NativeScan(torch.autograd.Function):
         N = A.shape[1]
         K = _NATIVE_SEGMENT
         y = torch.empty_like(u)
-        ypre = torch.empty_like(u) if z is not None else None
-        ck = torch.empty(Bt, (T + K - 1) // K + 1, N, Dm, dtype=dt)  # state-major checkpoints (scan_kernel.cpp)
-        flags = _SOFTPLUS if softplus else 0
+        # keep=False (no backward pass to follow): no checkpoints or ungated outputs are kept.
+        ypre = torch.empty_like(u) if z is not None and keep else None
+        ck = torch.empty(Bt, (T + K - 1) // K + 1, N, Dm, dtype=dt) if keep else None  # state-major (scan_kernel.cpp)
+        flags = (_SOFTPLUS if softplus else 0) | (0 if keep else _NO_CKPT)
         f = lib.cb_scan_forward_f32 if dt == torch.float32 else lib.cb_scan_forward_f64
         f(u.data_ptr(), delta.data_ptr(), A.data_ptr(), B.data_ptr(), C.data_ptr(), D.data_ptr(),
           z.data_ptr() if z is not None else None, Bt, T, Dm, N, K, ldb, ldz, y.data_ptr(),
-          ypre.data_ptr() if ypre is not None else None, ck.data_ptr(), flags, torch.get_num_threads())
+          ypre.data_ptr() if ypre is not None else None, ck.data_ptr() if ck is not None else None, flags,
+          torch.get_num_threads())
         ctx.save_for_backward(u, delta, A, B, C, D, z, ypre, ck)
         ctx.ld, ctx.flags = (ldb, ldz), flags
         return y
@@ -181,8 +183,14 @@ class _NativeScan(torch.autograd.Function):
           z.data_ptr() if z is not None else None, ypre.data_ptr() if ypre is not None else None,
           Bt, T, Dm, N, _NATIVE_SEGMENT, *ctx.ld, ck.data_ptr(), gy.data_ptr(), gu.data_ptr(), gdelta.data_ptr(),
           gA.data_ptr(), gB.data_ptr(), gC.data_ptr(), gD.data_ptr(), gz.data_ptr() if gz is not None else None,
-          ctx.flags, torch.get_num_threads())
-        return gu, gdelta, gA.sum(0), gB, gC, gD.sum(0), gz, None
+          ctx.flags | (0 if ctx.needs_input_grad[2] else _NO_GRAD_A), torch.get_num_threads())
+        return gu, gdelta, gA.sum(0) if ctx.needs_input_grad[2] else None, gB, gC, gD.sum(0), gz, None, None
+
+
+def _native_scan(u, delta, A, B, C, D, z=None, softplus=False):  # type: ignore[no-untyped-def]
+    """:class:`_NativeScan` (arguments as there), keeping what its backward needs only where one can follow."""
+    keep = torch.is_grad_enabled() and any(x is not None and x.requires_grad for x in (u, delta, A, B, C, D, z))
+    return _NativeScan.apply(u, delta, A, B, C, D, z, softplus, keep)
 
 
 class _NativeConvSiLU(torch.autograd.Function):
@@ -263,7 +271,7 @@ def selective_scan(
     """
     method = _resolve(method, u)
     if method == "native":
-        return _NativeScan.apply(u, delta, A, B, C, D, None, False)
+        return _native_scan(u, delta, A, B, C, D)
     if method not in _CHUNK_SCANS:
         raise ValueError(f"scan method must be one of {sorted(_CHUNK_SCANS) + ['auto', 'native']}, got {method!r}")
     fn = _CHUNK_SCANS[method]
@@ -345,7 +353,7 @@ class Mamba(nn.Module):
         if native:
             # One kernel node for softplus, the scan and the SiLU gate; B, C and z are read in place from
             # the projections' outputs.
-            return self.out_proj(_NativeScan.apply(u, self.dt_proj(dt), A, Bm, Cm, self.D, z, True))
+            return self.out_proj(_native_scan(u, self.dt_proj(dt), A, Bm, Cm, self.D, z, True))
         delta = Fn.softplus(self.dt_proj(dt))
         if reference_scan:
             y = selective_scan_ref(u, delta, A, Bm, Cm, self.D)

@@ -22,7 +22,29 @@
 
 namespace {
 
-constexpr int SOFTPLUS = 1;
+constexpr int SOFTPLUS = 1;  // delta is softplus' pre-activation
+constexpr int NO_GRAD_A = 2;  // backward: d loss / d A not wanted (gA left as zeros)
+constexpr int NO_CKPT = 4;    // forward: no backward follows (no checkpoints or ungated outputs stored)
+
+// exp for the decays exp(delta A) (arguments <= 0), inlined so the state loops vectorise without a
+// vector-math call per 8 lanes: Cephes' expf (Cody-Waite reduction by ln 2, degree-6 polynomial, 2^n by
+// the exponent bits); relative error <= 8.4e-8 (1.4 ulp) on [-87, 0], 0 below -87.3 (exp < 1.2e-38
+// there), arguments above 88 clamped. double keeps std::exp.
+inline float decay_exp(float x) {
+  x = x > 88.0f ? 88.0f : x;
+  const float fn = std::floor(x * 1.44269504088896341f + 0.5f);
+  const float r = (x - fn * 0.693359375f) - fn * -2.12194440e-4f;
+  float p = 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * (r * r) + r + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(fn) + 127) << 23;
+  return x < -87.3f ? 0.0f : p * __builtin_bit_cast(float, bits);
+}
+inline double decay_exp(double x) { return std::exp(x); }
 
 // A (Dm, N) -> AT (N, Dm).
 template <typename T>
@@ -55,13 +77,13 @@ void scan_forward(const T* u, const T* delta, const T* A, const T* B, const T* C
                   int flags, int nthreads) {
   const int64_t nck = (Tn + K - 1) / K + 1;
   const std::vector<T> AT = transpose_A(A, Dm, N);
-  const bool sp = flags & SOFTPLUS;
+  const bool sp = flags & SOFTPLUS, keep = !(flags & NO_CKPT);
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t b = 0; b < Bt; ++b) {
     std::vector<T> h(N * Dm, T(0)), dl(Dm), du(Dm), acc(Dm);
-    T* ck = ckpt + b * nck * N * Dm;
+    T* ck = keep ? ckpt + b * nck * N * Dm : nullptr;
     for (int64_t t = 0; t < Tn; ++t) {
-      if (t % K == 0) std::memcpy(ck + (t / K) * N * Dm, h.data(), sizeof(T) * N * Dm);
+      if (keep && t % K == 0) std::memcpy(ck + (t / K) * N * Dm, h.data(), sizeof(T) * N * Dm);
       const int64_t r = b * Tn + t;
       const T* ut = u + r * Dm;
       const T* Bt_ = B + r * ldbc;
@@ -75,13 +97,13 @@ void scan_forward(const T* u, const T* delta, const T* A, const T* B, const T* C
         const T* An = AT.data() + n * Dm;
 #pragma omp simd
         for (int64_t d = 0; d < Dm; ++d) {
-          const T v = std::exp(dl[d] * An[d]) * hn[d] + du[d] * bn;
+          const T v = decay_exp(dl[d] * An[d]) * hn[d] + du[d] * bn;
           hn[d] = v;
           acc[d] += cn * v;
         }
       }
       T* yt = y + r * Dm;
-      if (z) {
+      if (z && keep) {
         const T* zt = z + r * ldz;
         T* yp = ypre + r * Dm;
 #pragma omp simd
@@ -89,6 +111,13 @@ void scan_forward(const T* u, const T* delta, const T* A, const T* B, const T* C
           const T v = acc[d] + D[d] * ut[d], zz = zt[d];
           yp[d] = v;
           yt[d] = v * (zz / (T(1) + std::exp(-zz)));  // y * SiLU(z)
+        }
+      } else if (z) {
+        const T* zt = z + r * ldz;
+#pragma omp simd
+        for (int64_t d = 0; d < Dm; ++d) {
+          const T v = acc[d] + D[d] * ut[d], zz = zt[d];
+          yt[d] = v * (zz / (T(1) + std::exp(-zz)));
         }
       } else {
 #pragma omp simd
@@ -105,7 +134,7 @@ void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* 
                    int flags, int nthreads) {
   const int64_t nck = (Tn + K - 1) / K + 1;
   const std::vector<T> AT = transpose_A(A, Dm, N);
-  const bool sp = flags & SOFTPLUS;
+  const bool sp = flags & SOFTPLUS, want_gA = !(flags & NO_GRAD_A);
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t b = 0; b < Bt; ++b) {
     std::vector<T> hs((K + 1) * N * Dm);  // states h_{s-1} .. h_{e-1} of one segment, each (N, Dm)
@@ -128,7 +157,7 @@ void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* 
           const T* An = AT.data() + n * Dm;
 #pragma omp simd
           for (int64_t d = 0; d < Dm; ++d) {
-            const T a = std::exp(dl[d] * An[d]);
+            const T a = decay_exp(dl[d] * An[d]);
             at[n * Dm + d] = a;
             hc[n * Dm + d] = a * hp[n * Dm + d] + du[d] * bn;
           }
@@ -174,18 +203,32 @@ void scan_backward(const T* u, const T* delta, const T* A, const T* B, const T* 
           T* ghn = gh.data() + n * Dm;
           T* gAn = gAT.data() + n * Dm;
           T sc = 0, sb = 0;
+          if (want_gA) {
 #pragma omp simd reduction(+ : sc, sb)
-          for (int64_t d = 0; d < Dm; ++d) {
-            const T gd = g[d], a = an[d];
-            const T G = ghn[d] + gd * cn;  // d loss / d h_t
-            sc += gd * hcn[d];
-            const T gaa = G * hpn[d] * a;  // d loss / d (delta_t A) through the decay
-            const T Gb = G * bn;
-            gdel[d] += gaa * An[d] + Gb * ut[d];
-            gAn[d] += gaa * dl[d];
-            sb += G * du[d];
-            guu[d] += Gb * dl[d];
-            ghn[d] = G * a;  // d loss / d h_{t-1}
+            for (int64_t d = 0; d < Dm; ++d) {
+              const T gd = g[d], a = an[d];
+              const T G = ghn[d] + gd * cn;  // d loss / d h_t
+              sc += gd * hcn[d];
+              const T gaa = G * hpn[d] * a;  // d loss / d (delta_t A) through the decay
+              const T Gb = G * bn;
+              gdel[d] += gaa * An[d] + Gb * ut[d];
+              gAn[d] += gaa * dl[d];
+              sb += G * du[d];
+              guu[d] += Gb * dl[d];
+              ghn[d] = G * a;  // d loss / d h_{t-1}
+            }
+          } else {  // the same without d loss / d A (A frozen: one load, store and FMA less per state)
+#pragma omp simd reduction(+ : sc, sb)
+            for (int64_t d = 0; d < Dm; ++d) {
+              const T gd = g[d], a = an[d];
+              const T G = ghn[d] + gd * cn;
+              sc += gd * hcn[d];
+              const T Gb = G * bn;
+              gdel[d] += G * hpn[d] * a * An[d] + Gb * ut[d];
+              sb += G * du[d];
+              guu[d] += Gb * dl[d];
+              ghn[d] = G * a;
+            }
           }
           gCt[n] += sc;
           gBt[n] += sb;
