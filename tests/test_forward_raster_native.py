@@ -119,6 +119,29 @@ def test_thread_count_does_not_change_the_bits():
     assert torch.equal(a, b)
 
 
+def test_per_item_and_per_frame_kernel_paths_give_the_same_bits():
+    # The forward kernel runs over batch items (logs straight into each canvas) with 1 thread or
+    # B >= 4 threads, else over frames (a logs buffer summed afterwards): B = 8 takes the first path
+    # with 1 and 2 threads and the second with 3. Ink and gradients (the backward reads `total`) agree.
+    st = _states(B=8, T=30, seed=5)
+    old = torch.get_num_threads()
+    outs = []
+    try:
+        for nt in (1, 2, 3):
+            torch.set_num_threads(nt)
+            with torch.no_grad():
+                plain = render_states(*st, DEFAULT_CANVAS, NATIVE)
+            mu = st[1].clone().requires_grad_()
+            ink = render_states(st[0], mu, st[2], st[3], DEFAULT_CANVAS, NATIVE)
+            (g,) = torch.autograd.grad((ink * ink).sum(), mu)
+            outs.append((plain, ink.detach(), g))
+    finally:
+        torch.set_num_threads(old)
+    assert float(outs[0][0].max()) > 0.5  # some ink
+    for plain, ink, g in outs:
+        assert torch.equal(plain, outs[0][0]) and torch.equal(ink, outs[0][0]) and torch.equal(g, outs[0][2])
+
+
 def test_training_resolution_helpers():
     cv = training_canvas(DEFAULT_CANVAS, 128)
     assert cv.px == 128 and cv.size_mm == DEFAULT_CANVAS.size_mm

@@ -87,9 +87,12 @@ static_assert(L == 8, "hmin is written for 8 lanes");
 template <typename T>
 inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
   const T wx = px - ax, wy = py - ay;
+  // std::max / std::min (maxss / minss) rather than ?: on the scalar path, which gcc compiles to a
+  // branch that the sign of t makes unpredictable; the same values (t is never NaN for finite input,
+  // and max(0, t) / min(1, t) return t when t is NaN as the ?: form does).
   T t = (wx * sx + wy * sy) * iee;
-  t = t < T(0) ? T(0) : t;
-  t = t > T(1) ? T(1) : t;
+  t = std::max(t, T(0));
+  t = std::min(t, T(1));
   const T dx = wx - t * sx, dy = wy - t * sy;
   return dx * dx + dy * dy;
 }
@@ -97,7 +100,8 @@ inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
 template <typename T>
 void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0, const int64_t* c0,
                  const int64_t* hh, const int64_t* ww, const int64_t* off, int64_t n, int64_t P, double inv_eps_d,
-                 double max_cover_d, double cap_d, T* out, int32_t* nearest, T* alpha_out, T* dist_out, int nthreads) {
+                 double max_cover_d, double cap_d, T* out, int32_t* nearest, T* alpha_out, T* dist_out, int64_t Tn,
+                 int64_t B, int64_t H, int64_t W, T* total, T* ink, int nthreads) {
   typedef V<T> VT;
   const T inv_eps = T(inv_eps_d), max_cover = T(max_cover_d);
   const T cap = cap_d < 1e300 ? T(cap_d) : T(INFINITY);
@@ -109,6 +113,8 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
   {
     std::vector<VT> SAX(G), SAY(G), SBY(G), SEX(G), SEY(G), SIEE(G);  // segments, a group per vector
     std::vector<VT> GLX(GV), GHX(GV), GLY(GV), GHY(GV);         // group boxes, L per vector
+    std::vector<VT> GDY2(GV);  // per row: the group boxes' squared y distance to the row's centres
+    std::vector<VT> SIDX(G);   // segment indices of a group's lanes (as T), for the running argmin
     std::vector<int> cross;
     std::vector<T> rd2;          // per pixel of a row: squared distance to the nearest segment
     std::vector<int32_t> rbi;    // and its index (-1: none within the cap)
@@ -118,8 +124,9 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
     xs.reserve(P);
     VT lane;
     for (int l = 0; l < L; ++l) lane[l] = T(l);
-#pragma omp for schedule(dynamic, 4)
-    for (int64_t f = 0; f < n; ++f) {
+    std::vector<T> rlog;     // the row's logs when they go straight to a canvas
+    // Frame f's window logs: into out (from off[f]), or added to `canvas` (its batch item's H x W).
+    auto frame = [&](int64_t f, T* canvas) {
       const T* pf = poly + fid[f] * P * 2;
       // Segments j -> j + 1 (closed), L per vector; padding lanes far away and of zero length.
       for (int64_t q = 0; q < G; ++q) {
@@ -133,6 +140,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
           SBY[q][l] = real ? pf[2 * k + 1] : far;
         }
         SEX[q] = bx - SAX[q];
+        SIDX[q] = T(q * L) + lane;
         SEY[q] = SBY[q] - SAY[q];
         const VT ee = SEX[q] * SEX[q] + SEY[q] * SEY[q];
         SIEE[q] = T(1) / (ee > T(1e-20) ? ee : T(1e-20));
@@ -163,18 +171,33 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
       above.resize(wf);
       ralpha.resize(wf);
       rdistv.resize(wf);
+      rlog.resize(wf);
       int64_t o = off[f];
       int64_t prev = -1;  // nearest segment of the previous pixel (-1: none)
       for (int64_t r = 0; r < hh[f]; ++r) {
         const T py = T(r0[f] + r) + T(0.5);
         // Crossing number of the ray to +x, once per row: the edges straddling the row and, for each,
         // the test (w x e) e_y < 0 of the torch implementation, for every pixel of the row.
+        for (int64_t gq = 0; gq < GV; ++gq) {  // the y part of the box distances, shared by the row
+          VT dy = GLY[gq] - py;
+          const VT dy2 = py - GHY[gq];
+          dy = dy > dy2 ? dy : dy2;
+          dy = dy > T(0) ? dy : T(0);
+          GDY2[gq] = dy * dy;
+        }
+        // An edge straddles the row only in a group whose box spans it in y (GDY2 = 0; never a padding
+        // group), so only those groups' edges are tested, L at a time.
         xs.clear();
-        for (int64_t q = 0; q < G; ++q) {  // L edges at a time (padding lanes never straddle)
-          unsigned m = movemask((SAY[q] > py) != (SBY[q] > py));
-          while (m) {
-            xs.push_back(q * L + __builtin_ctz(m));
-            m &= m - 1;
+        for (int64_t gq = 0; gq < GV; ++gq) {
+          unsigned gm = movemask(GDY2[gq] == T(0));
+          while (gm) {
+            const int64_t q = gq * L + __builtin_ctz(gm);
+            gm &= gm - 1;
+            unsigned m = movemask((SAY[q] > py) != (SBY[q] > py));
+            while (m) {
+              xs.push_back(q * L + __builtin_ctz(m));
+              m &= m - 1;
+            }
           }
         }
         for (int64_t c = 0; c < wf; ++c) cross[c] = 0;
@@ -195,13 +218,11 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
           bound2 = bound2 * T(1.0001) + T(1e-6);  // slack for rounding: searching more is always exact
           VT best = T(INFINITY) + VT{}, bidx_v = T(-1) + VT{};
           for (int64_t gq = 0; gq < GV; ++gq) {
-            VT dx = GLX[gq] - px, dy = GLY[gq] - py;
-            const VT dx2 = px - GHX[gq], dy2 = py - GHY[gq];
+            VT dx = GLX[gq] - px;
+            const VT dx2 = px - GHX[gq];
             dx = dx > dx2 ? dx : dx2;
-            dy = dy > dy2 ? dy : dy2;
             dx = dx > T(0) ? dx : T(0);
-            dy = dy > T(0) ? dy : T(0);
-            unsigned mask = movemask((dx * dx + dy * dy) <= bound2);
+            unsigned mask = movemask((dx * dx + GDY2[gq]) <= bound2);
             while (mask) {
               const int64_t q = gq * L + __builtin_ctz(mask);
               mask &= mask - 1;
@@ -215,7 +236,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
               const VT d = ddx * ddx + ddy * ddy;
               const auto lt = d < best;
               best = lt ? d : best;
-              bidx_v = lt ? (T(q * L) + lane) : bidx_v;
+              bidx_v = lt ? SIDX[q] : bidx_v;
             }
           }
           // Reduce the lanes: the smallest distance, ties to the smallest segment index.
@@ -236,7 +257,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
         // The row's soft coverage, vectorised over its pixels (the search above stays per pixel). The
         // distance is the nearest segment's, sqrt(d^2 + 1e-18) as in the differentiable torch path.
         const int64_t o0 = o - wf;
-        T* ro = out + o0;
+        T* ro = canvas ? rlog.data() : out + o0;
         // Without a backward pass to come (alpha_out null) alpha and the distance go to row scratch.
         T* ra = alpha_out ? alpha_out + o0 : ralpha.data();
         T* rdist = alpha_out ? dist_out + o0 : rdistv.data();
@@ -256,6 +277,30 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
           const int32_t j = rbi[c] >= 0 ? rbi[c] : 0;  // (no segment within the cap: no gradient, any index)
           nearest[o0 + c] = (cross[c] & 1) ? j + 1 : -(j + 1);
         }
+        if (canvas) {  // (a separate loop: the sum rounds as accumulate's, no multiply-add contraction)
+          T* crow = canvas + (r0[f] + r) * W + c0[f];
+          for (int64_t c = 0; c < wf; ++c) crow[c] += rlog[c];
+        }
+      }
+    };
+    if (out) {  // parallel over frames; accumulate sums the logs afterwards
+#pragma omp for schedule(dynamic, 4)
+      for (int64_t f = 0; f < n; ++f) frame(f, nullptr);
+    } else {
+      // Parallel over batch items: each item's frames in frame order straight into its canvas (total, or
+      // a thread's scratch canvas where no backward pass needs total), the same sums as accumulate's
+      // without the logs buffer; then its ink.
+      std::vector<T> own(total ? 0 : H * W);
+#pragma omp for schedule(dynamic, 1)
+      for (int64_t b = 0; b < B; ++b) {
+        T* tb = total ? total + b * H * W : own.data();
+        std::fill(tb, tb + H * W, T(0));
+        const int64_t* f0 = std::lower_bound(fid, fid + n, b * Tn);
+        const int64_t* f1 = std::lower_bound(f0, fid + n, (b + 1) * Tn);
+        for (int64_t f = f0 - fid; f < f1 - fid; ++f) frame(f, tb);
+        T* ib = ink + b * H * W;
+#pragma omp simd
+        for (int64_t i = 0; i < H * W; ++i) ib[i] = T(1) - std::exp(tb[i]);
       }
     }
   }
@@ -586,9 +631,10 @@ extern "C" {
                              int64_t P, double inv_eps, double max_cover, double cap, int64_t Tn, int64_t B,        \
                              int64_t H, int64_t W, T* logs, int32_t* nearest, T* alpha, T* dist, T* total, T* ink,  \
                              int nthreads) {                                                                        \
+    /* logs null: per batch item, straight into total (null too: no backward, a scratch canvas) */                  \
     window_logs<T>(poly, gate, ex, fid, r0, c0, hh, ww, off, n, P, inv_eps, max_cover, cap, logs, nearest, alpha,    \
-                   dist, nthreads);                                                                                 \
-    accumulate<T>(fid, r0, c0, hh, ww, off, n, Tn, B, H, W, logs, total, ink, nthreads);                            \
+                   dist, Tn, B, H, W, total, ink, nthreads);                                                        \
+    if (logs) accumulate<T>(fid, r0, c0, hh, ww, off, n, Tn, B, H, W, logs, total, ink, nthreads);                  \
   }                                                                                                                 \
   void cb_raster_backward_##S(const T* poly, const T* gate, const T* ex, const int64_t* fid, const int64_t* r0,     \
                               const int64_t* c0, const int64_t* hh, const int64_t* ww, const int64_t* off,          \

@@ -98,18 +98,28 @@ def _ink_forward(poly, gate, ex, lay, dims, consts, keep):
     Tn, B, H, W = dims
     inv_eps, max_cover, cap = consts
     n, P = len(fid), poly.shape[1]
-    logs = torch.empty(S, dtype=poly.dtype)
-    # What the backward pass needs, kept only where one can follow (else the kernel skips the stores).
+    nthreads = torch.get_num_threads()
+    # With batch items enough to share among the threads, the kernel runs over batch items and adds each
+    # frame's logs straight into its canvas (no (S,) logs buffer); else over frames into `logs`, summed
+    # afterwards. The same sums in the same order, so the same bits either way.
+    per_item = nthreads == 1 or B >= 4 * nthreads
+    logs = None if per_item else torch.empty(S, dtype=poly.dtype)
+    # What the backward pass needs, kept only where one can follow (else the kernel skips the stores;
+    # per item, it sums into a scratch canvas instead of `total`).
     Sk = S if keep else 0
     nearest = torch.empty(Sk, dtype=torch.int32)
     alpha = torch.empty(Sk, dtype=poly.dtype)
     dist = torch.empty(Sk, dtype=poly.dtype)
-    total = torch.zeros(B, H, W, dtype=poly.dtype)
+    if per_item:  # (the kernel zeroes each item's canvas)
+        total = torch.empty((B, H, W) if keep else (0,), dtype=poly.dtype)
+    else:
+        total = torch.zeros(B, H, W, dtype=poly.dtype)
     ink = torch.empty(B, H, W, dtype=poly.dtype)
     getattr(_get(), f"cb_raster_forward_{_suffix(poly.dtype)}")(
         _ptr(poly), _ptr(gate), _ptr(ex), _ptr(fid), _ptr(r0), _ptr(c0), _ptr(hh), _ptr(ww), _ptr(off), n, P,
-        inv_eps, max_cover, cap, Tn, B, H, W, _ptr(logs), _ptr(nearest) if keep else None,
-        _ptr(alpha) if keep else None, _ptr(dist) if keep else None, _ptr(total), _ptr(ink), torch.get_num_threads())
+        inv_eps, max_cover, cap, Tn, B, H, W, None if logs is None else _ptr(logs), _ptr(nearest) if keep else None,
+        _ptr(alpha) if keep else None, _ptr(dist) if keep else None, _ptr(total) if total.numel() else None,
+        _ptr(ink), nthreads)
     return ink, (fid, r0, c0, hh, ww, off, nearest, alpha, dist, total)
 
 
