@@ -364,46 +364,98 @@ void decode_layout(const T* mu, const T* sigma, const T* F, const T* M, const T*
   typedef V<T> VT;
   const T margin = T(margin_d), gate_min = T(gate_min_d), s = T(s_d), size = T(size_d);
   const int64_t P2 = 2 * P;
-#pragma omp parallel for schedule(static) num_threads(nthreads)
+  // The kept frames, decoded two at a time: each block of M read once for both (M, K x 2P, is larger
+  // than L1) and eight independent accumulator chains instead of four. Each output is the same sum
+  // over k in the same order, so the same bits as one frame at a time.
+  std::vector<int64_t> kept;
+  kept.reserve(n);
   for (int64_t f = 0; f < n; ++f) {
     r0[f] = c0[f] = hh[f] = ww[f] = 0;
-    if (!(gate[f] >= gate_min)) continue;
-    T* pf = poly + f * P2;
-    const T* Ff = F + f * K;
+    if (gate[f] >= gate_min) kept.push_back(f);
+  }
+  const int64_t nk = int64_t(kept.size());
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t i = 0; i < nk; i += 2) {
+    const int64_t fa = kept[i], fb = i + 1 < nk ? kept[i + 1] : -1;
+    T* pa = poly + fa * P2;
+    const T* Fa = F + fa * K;
     // F @ M: 4 L outputs at a time, kept in vector registers over the K terms.
     int64_t j0 = 0;
-    for (; j0 + 4 * L <= P2; j0 += 4 * L) {
-      VT a0 = VT{}, a1 = VT{}, a2 = VT{}, a3 = VT{};
-      for (int64_t k = 0; k < K; ++k) {
-        const T fk = Ff[k];
-        const T* Mk = M + k * P2 + j0;
-        VT m0, m1, m2, m3;
-        std::memcpy(&m0, Mk, sizeof(VT));
-        std::memcpy(&m1, Mk + L, sizeof(VT));
-        std::memcpy(&m2, Mk + 2 * L, sizeof(VT));
-        std::memcpy(&m3, Mk + 3 * L, sizeof(VT));
-        a0 += fk * m0;
-        a1 += fk * m1;
-        a2 += fk * m2;
-        a3 += fk * m3;
+    if (fb >= 0) {
+      T* pb = poly + fb * P2;
+      const T* Fb = F + fb * K;
+      for (; j0 + 4 * L <= P2; j0 += 4 * L) {
+        VT a0 = VT{}, a1 = VT{}, a2 = VT{}, a3 = VT{}, b0 = VT{}, b1 = VT{}, b2 = VT{}, b3 = VT{};
+        for (int64_t k = 0; k < K; ++k) {
+          const T fk = Fa[k], gk = Fb[k];
+          const T* Mk = M + k * P2 + j0;
+          VT m0, m1, m2, m3;
+          std::memcpy(&m0, Mk, sizeof(VT));
+          std::memcpy(&m1, Mk + L, sizeof(VT));
+          std::memcpy(&m2, Mk + 2 * L, sizeof(VT));
+          std::memcpy(&m3, Mk + 3 * L, sizeof(VT));
+          a0 += fk * m0;
+          a1 += fk * m1;
+          a2 += fk * m2;
+          a3 += fk * m3;
+          b0 += gk * m0;
+          b1 += gk * m1;
+          b2 += gk * m2;
+          b3 += gk * m3;
+        }
+        std::memcpy(pa + j0, &a0, sizeof(VT));
+        std::memcpy(pa + j0 + L, &a1, sizeof(VT));
+        std::memcpy(pa + j0 + 2 * L, &a2, sizeof(VT));
+        std::memcpy(pa + j0 + 3 * L, &a3, sizeof(VT));
+        std::memcpy(pb + j0, &b0, sizeof(VT));
+        std::memcpy(pb + j0 + L, &b1, sizeof(VT));
+        std::memcpy(pb + j0 + 2 * L, &b2, sizeof(VT));
+        std::memcpy(pb + j0 + 3 * L, &b3, sizeof(VT));
       }
-      std::memcpy(pf + j0, &a0, sizeof(VT));
-      std::memcpy(pf + j0 + L, &a1, sizeof(VT));
-      std::memcpy(pf + j0 + 2 * L, &a2, sizeof(VT));
-      std::memcpy(pf + j0 + 3 * L, &a3, sizeof(VT));
+      for (int64_t j = j0; j < P2; ++j) {  // (a remainder only for strides that leave P2 % 32 != 0)
+        T acc = 0;
+        for (int64_t k = 0; k < K; ++k) acc += Fb[k] * M[k * P2 + j];
+        pb[j] = acc;
+      }
+    } else {
+      for (; j0 + 4 * L <= P2; j0 += 4 * L) {
+        VT a0 = VT{}, a1 = VT{}, a2 = VT{}, a3 = VT{};
+        for (int64_t k = 0; k < K; ++k) {
+          const T fk = Fa[k];
+          const T* Mk = M + k * P2 + j0;
+          VT m0, m1, m2, m3;
+          std::memcpy(&m0, Mk, sizeof(VT));
+          std::memcpy(&m1, Mk + L, sizeof(VT));
+          std::memcpy(&m2, Mk + 2 * L, sizeof(VT));
+          std::memcpy(&m3, Mk + 3 * L, sizeof(VT));
+          a0 += fk * m0;
+          a1 += fk * m1;
+          a2 += fk * m2;
+          a3 += fk * m3;
+        }
+        std::memcpy(pa + j0, &a0, sizeof(VT));
+        std::memcpy(pa + j0 + L, &a1, sizeof(VT));
+        std::memcpy(pa + j0 + 2 * L, &a2, sizeof(VT));
+        std::memcpy(pa + j0 + 3 * L, &a3, sizeof(VT));
+      }
     }
-    for (int64_t j = j0; j < P2; ++j) {  // (a remainder only for strides that leave P2 % 32 != 0)
+    for (int64_t j = j0; j < P2; ++j) {
       T acc = 0;
-      for (int64_t k = 0; k < K; ++k) acc += Ff[k] * M[k * P2 + j];
-      pf[j] = acc;
+      for (int64_t k = 0; k < K; ++k) acc += Fa[k] * M[k * P2 + j];
+      pa[j] = acc;
     }
-    const T cx = mu[2 * f] * s, cy = (size - mu[2 * f + 1]) * s, ss = sigma[f] * s;
+    for (int64_t u = 0; u < 2; ++u) {
+      const int64_t f = u ? fb : fa;
+      if (f < 0) break;
+      T* pf = poly + f * P2;
+      const T cx = mu[2 * f] * s, cy = (size - mu[2 * f + 1]) * s, ss = sigma[f] * s;
 #pragma omp simd
-    for (int64_t i = 0; i < P; ++i) {
-      pf[2 * i] = cx + ss * pf[2 * i];
-      pf[2 * i + 1] = cy + ss * pf[2 * i + 1];
+      for (int64_t q = 0; q < P; ++q) {
+        pf[2 * q] = cx + ss * pf[2 * q];
+        pf[2 * q + 1] = cy + ss * pf[2 * q + 1];
+      }
+      window_of(pf, P, margin, full, H, W, r0 + f, c0 + f, hh + f, ww + f);
     }
-    window_of(pf, P, margin, full, H, W, r0 + f, c0 + f, hh + f, ww + f);
   }
 }
 
