@@ -18,7 +18,7 @@
 #include <cstdint>
 #include <cstring>
 #include <vector>
-#if defined(__AVX__)
+#if defined(__SSE2__) || defined(__AVX__)
 #include <immintrin.h>
 #endif
 
@@ -84,15 +84,29 @@ inline VT hmin(VT v) {
 }
 static_assert(L == 8, "hmin is written for 8 lanes");
 
+// min(max(t, 0), 1) as t < 0 ? 0 : t, then t > 1 ? 1 : t (NaN passes through), by maxss / minss: on
+// scalars gcc compiles the ?: form (and std::max / min) to branches, which the sign of t makes
+// unpredictable.
+template <typename T>
+inline T clamp01(T t) {
+#if defined(__SSE2__)
+  if constexpr (sizeof(T) == 4) {
+    // _mm_max_ss(a, b) = a > b ? a : b, _mm_min_ss(a, b) = a < b ? a : b (b where either is NaN).
+    return _mm_cvtss_f32(_mm_min_ss(_mm_set_ss(1.0f), _mm_max_ss(_mm_setzero_ps(), _mm_set_ss(t))));
+  } else {
+    return _mm_cvtsd_f64(_mm_min_sd(_mm_set_sd(1.0), _mm_max_sd(_mm_setzero_pd(), _mm_set_sd(t))));
+  }
+#else
+  t = t < T(0) ? T(0) : t;
+  return t > T(1) ? T(1) : t;
+#endif
+}
+
 template <typename T>
 inline T seg_d2(T px, T py, T ax, T ay, T sx, T sy, T iee) {
   const T wx = px - ax, wy = py - ay;
-  // std::max / std::min (maxss / minss) rather than ?: on the scalar path, which gcc compiles to a
-  // branch that the sign of t makes unpredictable; the same values (t is never NaN for finite input,
-  // and max(0, t) / min(1, t) return t when t is NaN as the ?: form does).
   T t = (wx * sx + wy * sy) * iee;
-  t = std::max(t, T(0));
-  t = std::min(t, T(1));
+  t = clamp01(t);
   const T dx = wx - t * sx, dy = wy - t * sy;
   return dx * dx + dy * dy;
 }
