@@ -138,6 +138,7 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
     xs.reserve(P);
     VT lane;
     for (int l = 0; l < L; ++l) lane[l] = T(l);
+    std::vector<T> pxs;      // the window's pixel centres in x
     std::vector<T> rlog;     // the row's logs when they go straight to a canvas
     // Frame f's window logs: into out (from off[f]), or added to `canvas` (its batch item's H x W).
     auto frame = [&](int64_t f, T* canvas) {
@@ -186,6 +187,9 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
       ralpha.resize(wf);
       rdistv.resize(wf);
       rlog.resize(wf);
+      // The window's pixel centres in x, once per frame (int64 -> T has no AVX2 vector instruction).
+      pxs.resize(wf);
+      for (int64_t c = 0; c < wf; ++c) pxs[c] = T(c0[f] + c) + T(0.5);
       int64_t o = off[f];
       int64_t prev = -1;  // nearest segment of the previous pixel (-1: none)
       for (int64_t r = 0; r < hh[f]; ++r) {
@@ -218,12 +222,12 @@ void window_logs(const T* poly, const T* gate, const T* ex, const int64_t* fid, 
         for (int64_t j : xs) {
           const T wy = py - ay[j], ajx = ax[j], sxj = sx[j], syj = sy[j];
           for (int64_t c = 0; c < wf; ++c) {
-            const T px = T(c0[f] + c) + T(0.5);
+            const T px = pxs[c];
             cross[c] += int(((px - ajx) * syj - wy * sxj) * syj < T(0));
           }
         }
         for (int64_t c = 0; c < wf; ++c, ++o) {
-          const T px = T(c0[f] + c) + T(0.5);
+          const T px = pxs[c];
           // The bound's segment: the nearest of the pixel above (so that the pixels of a row do not wait
           // on each other), on the first row the previous pixel's.
           const int64_t seed = r > 0 ? above[c] : prev;
