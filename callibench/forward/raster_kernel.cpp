@@ -12,7 +12,9 @@
 // the ink 1 - exp(total). backward differentiates only the nearest segment's distance (the gradient of
 // a minimum is the gradient of its minimiser). Frames are independent, so the per-pixel passes run in
 // parallel over frames and the canvas sums in parallel over batch items, without races and with the
-// same bits for any thread count.
+// same bits for any thread count; or (the caller's choice: one thread, or batch items enough for the
+// threads) in parallel over batch items, each frame's logs added straight into its canvas in frame
+// order, the same sums without the flat logs buffer.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>

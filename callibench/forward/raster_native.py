@@ -7,8 +7,10 @@ three kernel calls (``raster_kernel.cpp``, compiled on first use by :mod:`callib
   polygon's bounding box widened by the soft-edge margin and clamped to the canvas, the same
   windows as the torch renderer's;
 * forward: for every window pixel of every kept frame, log(1 - g alpha(pi)) (times the frame's
-  exposure), stored in one flat buffer (frame f's from ``off[f]``), then summed into each batch
-  item's log-transmittance canvas in frame order and turned into ink = 1 - exp(total);
+  exposure), summed into each batch item's log-transmittance canvas in frame order and turned into
+  ink = 1 - exp(total); with one thread or batch items enough for the threads, per batch item
+  straight into its canvas, else per frame into one flat buffer (frame f's from ``off[f]``) summed
+  afterwards (the same sums, the same bits);
 * backward: from d loss / d ink to the polygons, gates and exposures, over those window pixels only.
 
 :func:`image_loss_terms` computes the image loss of eq. (6) and its gradient in two passes per image
