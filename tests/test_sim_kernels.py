@@ -111,12 +111,23 @@ def test_compiled_grid_placement_traces_the_same_outline(monkeypatch) -> None:
         assert np.array_equal(a, footprint_outline(c, prm))
 
 
+def _opencv_closed_grid(pts: np.ndarray, H: int, W: int, rd: int, re: int) -> np.ndarray:
+    """The reference closed grid: cells of ``pts`` (2, n) marked, then cv2.dilate by the disc of radius
+    ``rd`` and cv2.erode by that of ``re`` (none when 0), OpenCV's default borders."""
+    import cv2
+
+    from callibench.sim.section import _disc
+
+    occ = np.zeros((H, W), np.uint8)
+    kernels.mark_cells(pts, 0.0, 0.0, 1.0, 0, occ)
+    ref = cv2.dilate(occ, _disc(rd))
+    return cv2.erode(ref, _disc(re)) if re else ref
+
+
 def test_closed_grid_is_opencvs_dilate_then_erode() -> None:
     # Random sparse grids, the set cells also touching the border (where OpenCV's default
     # borders differ: empty for dilate, full for erode), discs of several radii.
-    import cv2
-
-    from callibench.sim.section import _disc, _row_spans
+    from callibench.sim.section import _row_spans
 
     rng = np.random.default_rng(7)
     for _ in range(400):
@@ -124,11 +135,7 @@ def test_closed_grid_is_opencvs_dilate_then_erode() -> None:
         rd, re = int(rng.integers(1, 9)), int(rng.integers(0, 6))
         n = int(rng.integers(1, 60))
         pts = np.stack([rng.uniform(0, W, n), rng.uniform(0, H, n)]).astype(np.float32)
-        occ = np.zeros((H, W), np.uint8)
-        kernels.mark_cells(pts, 0.0, 0.0, 1.0, 0, occ)
-        ref = cv2.dilate(occ, _disc(rd))
-        if re:
-            ref = cv2.erode(ref, _disc(re))
+        ref = _opencv_closed_grid(pts, H, W, rd, re)
         got = kernels.closed_grid(pts, 0.0, 0.0, 1.0, 0, H, W, _row_spans(rd), _row_spans(re))
         assert np.array_equal(got, ref), (H, W, rd, re)
     assert kernels.bounds(pts) == tuple(np.float64(v) for v in (*pts.min(axis=1), *pts.max(axis=1)))
@@ -239,9 +246,7 @@ def test_compiled_footprints_are_the_numpy_paths(monkeypatch) -> None:
 def test_bit_packed_closed_grid_is_opencvs_dilate_then_erode() -> None:
     # The default-grid path of footprint_grid: rows packed in 64-bit words, so widths on both
     # sides of word boundaries (63, 64, 65, 128, ...) and rows of several words.
-    import cv2
-
-    from callibench.sim.section import _disc, _row_spans
+    from callibench.sim.section import _row_spans
 
     rng = np.random.default_rng(8)
     widths = [1, 2, 63, 64, 65, 127, 128, 129, 200, 300]
@@ -251,10 +256,6 @@ def test_bit_packed_closed_grid_is_opencvs_dilate_then_erode() -> None:
         rd, re = int(rng.integers(1, 9)), int(rng.integers(0, 6))
         n = int(rng.integers(1, 400))
         pts = np.stack([rng.uniform(0, W, n), rng.uniform(0, H, n)]).astype(np.float32)
-        occ = np.zeros((H, W), np.uint8)
-        kernels.mark_cells(pts, 0.0, 0.0, 1.0, 0, occ)
-        ref = cv2.dilate(occ, _disc(rd))
-        if re:
-            ref = cv2.erode(ref, _disc(re))
+        ref = _opencv_closed_grid(pts, H, W, rd, re)
         got = kernels._closed_grid_bits_c(pts, 0.0, 0.0, 1.0, 0, H, W, _row_spans(rd), _row_spans(re))
         assert np.array_equal(got, ref), (H, W, rd, re)

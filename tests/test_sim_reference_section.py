@@ -21,6 +21,7 @@ from callibench.sim.reference import run_particles_reference
 from callibench.sim.section import footprint_contours, footprint_outline
 
 from test_sim_fast import CANVAS, MEDIUM, SCENES
+from test_sim_kernels import _polygons
 
 PRM = BrushParams()
 
@@ -83,20 +84,9 @@ def test_frozen_contours_are_the_fast_outlines_resampled_bit_for_bit(compiled: b
 
 
 def test_frozen_layout_is_the_contact_modules_layout() -> None:
-    # Polygons of both orientations, self-intersecting ones, repeated vertices and a point.
-    rng = np.random.default_rng(3)
-    polys = []
-    for i in range(40):
-        m = int(rng.integers(3, 200))
-        a = np.sort(rng.uniform(0, 2 * np.pi, m))
-        r = rng.uniform(0.1, 5.0) * (1 + 0.4 * rng.standard_normal(m))
-        p = np.stack([r * np.cos(a), r * np.sin(a)], -1) + rng.uniform(-20, 20, 2)
-        if i % 2:
-            p = p[::-1]
-        if i % 5 == 0:
-            p = np.repeat(p, 2, axis=0)
-        polys.append(p)
-    polys.append(np.array([[1.0, 2.0]]))
+    # The compiled layout's polygons (test_sim_kernels): both orientations, self-intersecting ones,
+    # repeated vertices, a point, two points, zero perimeter, C shapes.
+    polys = _polygons()
     for p in polys:
         assert reference_section.canonicalize_contour(p).tobytes() == canonicalize_contour(p).tobytes()
     with pytest.raises(ValueError, match="non-finite"):
