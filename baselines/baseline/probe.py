@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["held_out_characters", "held_out_inputs", "probe_ious", "main"]
+__all__ = ["held_out_characters", "held_out_inputs", "probe_ious", "paired_summary", "main"]
 
 EXTRA_START = 4000
 
@@ -89,8 +89,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from callibench.stats import bootstrap_ci
-
     from .model import load_baseline
 
     torch.set_num_threads(max(1, args.threads))
@@ -99,15 +97,22 @@ def main(argv: list[str] | None = None) -> int:
     ref = None
     for w in args.weights:
         vals = probe_ious(load_baseline(Path(w))[0], x, inks)
-        m = bootstrap_ci(vals)
-        line = f"{w}: n {len(vals)}, /m IoU {m[0]:.4f} [{m[1]:.4f}, {m[2]:.4f}]"
-        if ref is None:
-            ref = vals
-        else:
-            d = bootstrap_ci(vals - ref)
-            line += f"; minus {args.weights[0]}: {d[0]:+.4f} [{d[1]:+.4f}, {d[2]:+.4f}]"
-        print(line, flush=True)
+        print(f"{w}: n {len(vals)}, " + paired_summary(vals, ref, "/m IoU", args.weights[0]), flush=True)
+        ref = vals if ref is None else ref
     return 0
+
+
+def paired_summary(vals: np.ndarray, ref: np.ndarray | None, metric: str, ref_label: str) -> str:
+    """"METRIC mean [lo, hi]" of per-character ``vals``, plus "; minus REF_LABEL: d [lo, hi]" (paired
+    bootstrap of ``vals - ref``) when a reference checkpoint's values ``ref`` are given."""
+    from callibench.stats import bootstrap_ci
+
+    m = bootstrap_ci(vals)
+    line = f"{metric} {m[0]:.4f} [{m[1]:.4f}, {m[2]:.4f}]"
+    if ref is not None:
+        d = bootstrap_ci(vals - ref)
+        line += f"; minus {ref_label}: {d[0]:+.4f} [{d[1]:+.4f}, {d[2]:+.4f}]"
+    return line
 
 
 if __name__ == "__main__":

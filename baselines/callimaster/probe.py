@@ -69,8 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from callibench.baselines.baseline.probe import held_out_characters
-    from callibench.stats import bootstrap_ci
+    from callibench.baselines.baseline.probe import held_out_characters, paired_summary
 
     from .method import CallimasterMethod
 
@@ -81,14 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         method = CallimasterMethod(weights=Path(w))
         method.setup("cpu")
         vals, failed = probe_ious(method, images, inks, progress=not args.quiet)
-        m = bootstrap_ci(vals)
-        line = f"{w}: n {len(vals)} ({failed} failed, scored 0), /s IoU {m[0]:.4f} [{m[1]:.4f}, {m[2]:.4f}]"
-        if ref is None:
-            ref = vals
-        else:
-            d = bootstrap_ci(vals - ref)
-            line += f"; minus {args.weights[0]}: {d[0]:+.4f} [{d[1]:+.4f}, {d[2]:+.4f}]"
-        print(line, flush=True)
+        print(f"{w}: n {len(vals)} ({failed} failed, scored 0), " + paired_summary(vals, ref, "/s IoU", args.weights[0]), flush=True)
+        ref = vals if ref is None else ref
     return 0
 
 
