@@ -10,17 +10,24 @@ pytestmark = pytest.mark.usefixtures("prepared_font_data")
 
 
 def test_inputs_are_the_baseline_probes_inputs_at_canvas_resolution():
-    from callibench.baselines.baseline.probe import held_out_characters, held_out_inputs
-    from callibench.baselines.callimaster.data import resize_area
-    from callibench.baselines.callimaster.probe import held_out_images
+    """The canvas-resolution images (f_theta probe) reduce to the Baseline probe's 128 px inputs, and both
+    are Stage IV's appearance inputs built here step by step (treatment without jitter, area resize, features)."""
+    from callibench.baselines.baseline.probe import held_out_characters, held_out_images, held_out_inputs
+    from callibench.baselines.callimaster.data import no_jitter_appearance, resize_area
+    from callibench.baselines.callimaster.pseudo import input_seed
+    from callibench.canvas import DEFAULT_CANVAS
+    from callibench.data.fontdata import apply_appearance, load_character
     from callibench.data.fontdata.features import image_features
 
     chars = held_out_characters(2)[48:52]  # two of Stage IV's held-out 50 and two extra ones
     images, inks = held_out_images(chars)
     x, inks_b = held_out_inputs(chars)
-    for img, ink, xb, ib in zip(images, inks, x, inks_b):
-        assert np.array_equal(ink, ib)
-        assert np.array_equal(image_features(np.clip(resize_area(img, 128), 0.0, 1.0)).astype(np.float32), xb)
+    for ch, img, ink, xb, ib in zip(chars, images, inks, x, inks_b):
+        font = np.clip(load_character(ch, DEFAULT_CANVAS).ink, 0.0, 1.0).astype(np.float32)
+        treated = apply_appearance(font, seed=input_seed(ch, 0), config=no_jitter_appearance())
+        assert np.array_equal(ink, font) and np.array_equal(ib, font)
+        assert np.array_equal(img, np.clip(treated, 0.0, 1.0).astype(np.float32))
+        assert np.array_equal(image_features(np.clip(resize_area(treated, 128), 0.0, 1.0)).astype(np.float32), xb)
 
 
 def test_probe_scores_the_s_render_and_counts_failures():

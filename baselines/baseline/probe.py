@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["held_out_characters", "held_out_inputs", "probe_ious", "paired_summary", "main"]
+__all__ = ["held_out_characters", "held_out_images", "held_out_inputs", "probe_ious", "paired_summary", "main"]
 
 EXTRA_START = 4000
 
@@ -41,21 +41,30 @@ def held_out_characters(n_extra: int = 200, seed: int = 0) -> list[str]:
     return [stage4[i] for i in va] + list(extra)
 
 
-def held_out_inputs(chars: list[str], image_px: int = 128, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(X (N, 3, P, P) float32 as Stage IV's appearance inputs, the clean font ink (H, W) per character)."""
-    from callibench.baselines.callimaster.data import no_jitter_appearance, resize_area
+def held_out_images(chars: list[str], seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(input image, clean font ink) per character, both (H, W) float32 coverage on the default canvas: the
+    appearance treatment without its affine jitter, seed :func:`~callibench.baselines.callimaster.pseudo.input_seed`."""
+    from callibench.baselines.callimaster.data import no_jitter_appearance
     from callibench.baselines.callimaster.pseudo import input_seed
     from callibench.canvas import DEFAULT_CANVAS
     from callibench.data.fontdata import apply_appearance, load_character
-    from callibench.data.fontdata.features import image_features
 
     cfg = no_jitter_appearance()
-    xs, inks = [], []
+    images, inks = [], []
     for ch in chars:
         ink = np.clip(load_character(ch, DEFAULT_CANVAS).ink, 0.0, 1.0).astype(np.float32)
-        treated = apply_appearance(ink, seed=input_seed(ch, seed), config=cfg)
-        xs.append(image_features(np.clip(resize_area(treated, image_px), 0.0, 1.0)).astype(np.float32))
+        images.append(np.clip(apply_appearance(ink, seed=input_seed(ch, seed), config=cfg), 0.0, 1.0).astype(np.float32))
         inks.append(ink)
+    return images, inks
+
+
+def held_out_inputs(chars: list[str], image_px: int = 128, seed: int = 0) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(X (N, 3, P, P) float32 as Stage IV's appearance inputs, the clean font ink (H, W) per character)."""
+    from callibench.baselines.callimaster.data import resize_area
+    from callibench.data.fontdata.features import image_features
+
+    images, inks = held_out_images(chars, seed)
+    xs = [image_features(np.clip(resize_area(img, image_px), 0.0, 1.0)).astype(np.float32) for img in images]
     return np.stack(xs), inks
 
 

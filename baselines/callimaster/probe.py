@@ -21,24 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["held_out_images", "probe_ious", "main"]
-
-
-def held_out_images(chars: list[str], seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(input image, clean font ink) per character, both (H, W) float32 coverage on the default canvas."""
-    from callibench.canvas import DEFAULT_CANVAS
-    from callibench.data.fontdata import apply_appearance, load_character
-
-    from .data import no_jitter_appearance
-    from .pseudo import input_seed
-
-    cfg = no_jitter_appearance()
-    images, inks = [], []
-    for ch in chars:
-        ink = np.clip(load_character(ch, DEFAULT_CANVAS).ink, 0.0, 1.0).astype(np.float32)
-        images.append(np.clip(apply_appearance(ink, seed=input_seed(ch, seed), config=cfg), 0.0, 1.0).astype(np.float32))
-        inks.append(ink)
-    return images, inks
+__all__ = ["probe_ious", "main"]
 
 
 def probe_ious(method, images: list[np.ndarray], inks: list[np.ndarray], progress: bool = True) -> tuple[np.ndarray, int]:
@@ -69,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from callibench.baselines.baseline.probe import held_out_characters, paired_summary
+    from callibench.baselines.baseline.probe import held_out_characters, held_out_images, paired_summary
 
     from .method import CallimasterMethod
 
