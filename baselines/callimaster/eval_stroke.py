@@ -95,15 +95,19 @@ def _ci(v: Sequence[float]) -> dict[str, float]:
     return {"mean": m, "lo": lo, "hi": hi, "n": len(v)}
 
 
+def _paired(d: np.ndarray) -> dict[str, Any]:
+    """Bootstrap mean / interval of per-stroke differences ``d`` and the strokes above / at / below 0 (1e-9)."""
+    return dict(_ci(d), wins=int((d > 1e-9).sum()), ties=int((np.abs(d) <= 1e-9).sum()), losses=int((d < -1e-9).sum()))
+
+
 def summarize(per: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
     """per[stage][metric] -> per-stroke values; adds paired stage3 - stage2 differences."""
     out: dict[str, Any] = {s: {k: _ci(v) for k, v in m.items()} for s, m in per.items()}
     if "stage2" in per and "stage3" in per:
         diff = {}
         for k in per["stage2"]:
-            d = np.asarray(per["stage3"][k]) - np.asarray(per["stage2"][k])
             # "wins" = Stage III higher (better for IoU / clDice, worse for the error metrics)
-            diff[k] = dict(_ci(d), wins=int((d > 1e-9).sum()), ties=int((np.abs(d) <= 1e-9).sum()), losses=int((d < -1e-9).sum()))
+            diff[k] = _paired(np.asarray(per["stage3"][k]) - np.asarray(per["stage2"][k]))
         out["stage3_minus_stage2"] = diff
     return out
 
@@ -121,8 +125,7 @@ def paired_against(per: dict[str, dict[str, dict[str, np.ndarray]]], other: dict
     for name in per:
         diff = {}
         for k, v in per[name]["stage3"].items():
-            d = np.asarray(v) - np.asarray(other["per_stroke"][name]["stage3"][k])
-            diff[k] = dict(_ci(d), wins=int((d > 1e-9).sum()), ties=int((np.abs(d) <= 1e-9).sum()), losses=int((d < -1e-9).sum()))
+            diff[k] = _paired(np.asarray(v) - np.asarray(other["per_stroke"][name]["stage3"][k]))
         out[name] = diff
     return out
 
